@@ -1,0 +1,203 @@
+"""Configuration dataclasses: one per concern, every field documented, validated on creation.
+
+Units are SI throughout (m, s, kg, N, rad) unless a field name says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+def _positive(obj: object, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{type(obj).__name__}.{n} must be a positive finite number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """PhysX (CPU) world settings. Defaults measured in notes/sapien.md."""
+
+    #: Simulation step (s). 1/240 with 20 position iterations slips 1.5 mm in a held grasp.
+    timestep: float = 1 / 240
+    #: Solver position iterations per step (more = stiffer contacts, slower).
+    solver_position_iterations: int = 20
+    #: Solver velocity iterations per step.
+    solver_velocity_iterations: int = 1
+    #: Distance (m) at which PhysX starts generating contacts.
+    contact_offset: float = 0.002
+    #: Restitution of every material (0: no bouncing).
+    restitution: float = 0.0
+    #: Friction of the gripper fingers (rubber pads).
+    finger_friction: float = 1.0
+    #: Friction of the gripper palm.
+    palm_friction: float = 0.5
+    #: A body faster than this (m/s) or spinning faster than max_angular_speed (rad/s) means
+    #: the simulation blew up; the outcome is flagged and never counted as a success.
+    max_linear_speed: float = 20.0
+    max_angular_speed: float = 200.0
+    #: Settling: an object is at rest when its speed stays below these for settle_window s.
+    rest_linear_speed: float = 0.005
+    rest_angular_speed: float = 0.05
+    settle_window: float = 0.1
+    #: Longest time (s) an object is given to come to rest after a drop or an action.
+    max_settle_time: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "timestep", "contact_offset", "max_linear_speed", "max_angular_speed",
+                  "settle_window", "max_settle_time", "rest_linear_speed", "rest_angular_speed")
+        if self.timestep > 0.02:
+            raise ValueError(f"PhysicsConfig.timestep {self.timestep} s is too coarse; use <= 0.02")
+        if self.solver_position_iterations < 1 or self.solver_velocity_iterations < 0:
+            raise ValueError("PhysicsConfig solver iterations must be >= 1 (position), >= 0 (velocity)")
+
+    @property
+    def steps_per_second(self) -> int:
+        return round(1 / self.timestep)
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """Franka-hand-like floating parallel gripper. See preafford/sim/gripper.py for the frame."""
+
+    #: Largest distance between the finger pads (m). Franka: 0.08.
+    max_opening: float = 0.08
+    #: Finger length from the palm face to the fingertip (m). Franka: ~0.054.
+    finger_length: float = 0.054
+    #: Finger extent along the gripper x axis (m).
+    finger_width: float = 0.02
+    #: Finger extent along the closing axis (m).
+    finger_thickness: float = 0.02
+    #: The inner pad starts this far above the fingertip (m); below it the fingertip is
+    #: chamfered outwards (a rounded fingertip), so material lower than this on a support
+    #: cannot be pinched. This is what makes flat objects on a table ungraspable.
+    pad_clearance: float = 0.012
+    #: Horizontal run of the fingertip chamfer (m); with pad_clearance it sets the chamfer
+    #: slope: its normal is atan(run / clearance) from horizontal, steeper than the finger
+    #: friction cone, so a chamfer contact cannot hold an object.
+    chamfer_run: float = 0.016
+    #: Palm box along (x, closing y, approach z) (m). Franka: ~0.06 x 0.2 x 0.07.
+    palm_size: tuple[float, float, float] = (0.06, 0.20, 0.066)
+    #: Distance from the grasp origin back to where the pads start (m): the grasp origin
+    #: lies this far behind the start of the pad, in the pad's lower part.
+    grasp_depth: float = 0.010
+    #: Gripper mass (kg) and finger mass (kg).
+    palm_mass: float = 0.7
+    finger_mass: float = 0.05
+    #: Root pose drive (stiffness N/m, damping N s/m, force limit N).
+    drive_stiffness: float = 3e4
+    drive_damping: float = 2e3
+    drive_force_limit: float = 200.0
+    #: Rotational drive (stiffness N m/rad, damping N m s/rad, torque limit N m).
+    rot_stiffness: float = 1e3
+    rot_damping: float = 1e2
+    rot_force_limit: float = 50.0
+    #: Finger joint drives: stiffness 1e3 squeezes an 8 mm plate with only ~4 N (slips).
+    finger_stiffness: float = 1e4
+    finger_damping: float = 1e2
+    finger_force_limit: float = 40.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "max_opening", "finger_length", "finger_width", "finger_thickness",
+                  "pad_clearance", "chamfer_run", "grasp_depth", "palm_mass", "finger_mass",
+                  "drive_stiffness", "drive_damping", "drive_force_limit", "finger_stiffness",
+                  "finger_damping", "finger_force_limit", "rot_stiffness", "rot_damping",
+                  "rot_force_limit")
+        if self.chamfer_run > self.finger_thickness:
+            raise ValueError("GripperConfig.chamfer_run must not exceed finger_thickness")
+        if self.pad_clearance + self.grasp_depth >= self.finger_length:
+            raise ValueError("GripperConfig: pad_clearance + grasp_depth must be < finger_length")
+
+    @property
+    def tip_z(self) -> float:
+        """Fingertip position along the approach axis in the gripper frame (m)."""
+        return self.pad_clearance + self.grasp_depth
+
+
+@dataclass(frozen=True)
+class PushConfig:
+    """Execution of the paper's push primitive (eq. 1)."""
+
+    #: Horizontal speed of the pushing fingertips (m/s).
+    speed: float = 0.1
+    #: Vertical speed when lowering / lifting (m/s).
+    vertical_speed: float = 0.25
+    #: Fingertips never go lower than this above the support under them (m).
+    min_tip_height: float = 0.003
+    #: The fingertips push this far below the contact point's height (m), clamped by
+    #: min_tip_height: the push hits the object's side below the clicked point.
+    below_contact: float = 0.01
+    #: Horizontal gap between the fingers' leading face and the object at the start (m).
+    start_gap: float = 0.015
+    #: Height above the start point the gripper is teleported to before lowering (m).
+    approach_height: float = 0.05
+    #: Longest allowed displacement (m); larger pushes are rejected as absurd.
+    max_displacement: float = 0.5
+    #: Contact point must lie within this distance of the object's surface (m).
+    max_contact_distance: float = 0.02
+    #: Force (N) between gripper and environment above which the push is flagged as a collision.
+    collision_force: float = 30.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "speed", "vertical_speed", "min_tip_height", "start_gap",
+                  "approach_height", "max_displacement", "max_contact_distance", "collision_force")
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """Execution of the grasp primitive (eq. 2) and its success criterion."""
+
+    #: Start this far back along the approach axis from the grasp pose (m).
+    pregrasp_distance: float = 0.08
+    #: Approach speed (m/s).
+    approach_speed: float = 0.15
+    #: Time to close the fingers (s).
+    close_time: float = 0.4
+    #: Lift height dz (m) and lift speed (m/s).
+    lift_height: float = 0.15
+    lift_speed: float = 0.3
+    #: Hold duration dt after the lift (s).
+    hold_time: float = 0.5
+    #: theta_v: the object must rise more than this (m). 2/3 of the lift: a held object rises
+    #: with the gripper, one that slipped out or was only nudged does not.
+    theta_v: float = 0.10
+    #: theta_r: the object may rotate at most this much relative to the gripper while
+    #: lifted and held (rad, 15 degrees): a pinch that swings freely is not a grasp.
+    theta_r: float = math.radians(15.0)
+    #: Largest slip of the object in the hand during the hold (m).
+    max_slip: float = 0.02
+    #: Force (N) of the fingers/palm on the environment that stops the approach (guard).
+    approach_force_guard: float = 15.0
+    #: Contact point must lie within this distance of the object's surface (m).
+    max_contact_distance: float = 0.02
+    #: Penetration (m) of the start pose into anything that counts as "start in collision".
+    start_penetration: float = 0.002
+
+    def __post_init__(self) -> None:
+        _positive(self, "pregrasp_distance", "approach_speed", "close_time", "lift_height",
+                  "lift_speed", "hold_time", "theta_v", "theta_r", "max_slip",
+                  "approach_force_guard", "max_contact_distance", "start_penetration")
+        if self.theta_v >= self.lift_height:
+            raise ValueError("GraspConfig.theta_v must be below lift_height, or nothing succeeds")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulator reads."""
+
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    push: PushConfig = field(default_factory=PushConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    #: An object is off the table once its lowest point is this far below the table top (m).
+    fell_off_margin: float = 0.05
+    #: Trajectory samples for animation and logs (Hz).
+    trajectory_rate: float = 30.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "fell_off_margin", "trajectory_rate")
+
+
+DEFAULT_SIM = SimConfig()

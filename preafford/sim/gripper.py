@@ -1,0 +1,158 @@
+"""A floating Franka-hand-like two-finger parallel gripper for SAPIEN 3 (PhysX CPU).
+
+Frame (the grasp frame of eq. 2): origin at the grasp point between the finger pads,
++z the approach direction (palm -> fingertips), +-y the closing direction, x completing a
+right-handed frame. The fingertips lie ``GripperConfig.tip_z`` ahead of the origin.
+
+Geometry (defaults in :class:`preafford.config.GripperConfig`):
+
+- palm 0.06 x 0.20 x 0.066 m (x, y, z), behind the fingers;
+- two fingers 0.054 m long, 0.02 m wide (x), 0.02 m thick (y), opening 0 - 0.08 m between
+  the pads; each fingertip is chamfered on its inner side over its last 12 mm (the pad
+  starts 12 mm above the tip; the chamfer runs 16 mm across), so the chamfer's normal is
+  53 degrees from horizontal, steeper than the pads' friction cone (mu 1.0): material
+  lower than 12 mm above the surface the fingertip rests on cannot be pinched.
+
+Mechanics: a free-root articulation whose root link (the palm) has gravity disabled and is
+pulled to a target pose by a 6-DoF drive to the world; two prismatic finger joints are
+position-driven. PhysX drive force limits are impulses per step, so limits are passed as
+N * timestep (notes/sapien.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import sapien
+import sapien.physx as physx
+
+from preafford.config import GripperConfig, PhysicsConfig
+
+#: Collision group bits (g0 = own type, g1 = types collided with).
+GROUP_OBJECT = 1
+GROUP_GRIPPER = 2
+GROUP_ENV = 4
+PALM = "gripper/palm"
+FINGER_NAMES = ("gripper/finger_pos", "gripper/finger_neg")
+
+
+def finger_vertices(cfg: GripperConfig, side: int) -> np.ndarray:
+    """Convex hull vertices of one finger in the gripper frame with the pad on y = 0.
+
+    ``side`` is +1 for the finger on +y, -1 for the one on -y.
+    """
+    z_tip = cfg.tip_z
+    z_base = z_tip - cfg.finger_length
+    t, run, c = cfg.finger_thickness, cfg.chamfer_run, cfg.pad_clearance
+    profile = [(0.0, z_base), (t, z_base), (t, z_tip), (run, z_tip), (0.0, z_tip - c)]
+    if run >= t:  # chamfer over the whole thickness: a knife edge at the outer face
+        profile = [(0.0, z_base), (t, z_base), (t, z_tip), (0.0, z_tip - c)]
+    half_w = cfg.finger_width / 2
+    pts = [(x, side * y, z) for x in (-half_w, half_w) for (y, z) in profile]
+    return np.asarray(pts, dtype=np.float32)
+
+
+def _quat_about_z(angle: float) -> list[float]:
+    return [math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)]
+
+
+class Gripper:
+    """The gripper inside one SAPIEN scene. Poses are ``sapien.Pose`` of the grasp frame."""
+
+    def __init__(self, scene: sapien.Scene, cfg: GripperConfig, physics: PhysicsConfig) -> None:
+        self.cfg = cfg
+        self.physics = physics
+        dt = physics.timestep
+        finger_mat = physx.PhysxMaterial(physics.finger_friction, physics.finger_friction,
+                                         physics.restitution)
+        palm_mat = physx.PhysxMaterial(physics.palm_friction, physics.palm_friction,
+                                       physics.restitution)
+        groups = [GROUP_GRIPPER, GROUP_OBJECT | GROUP_ENV, 0, 0]
+
+        root = physx.PhysxArticulationLinkComponent()
+        px, py, pz = cfg.palm_size
+        palm = physx.PhysxCollisionShapeBox(np.array([px / 2, py / 2, pz / 2], np.float32), palm_mat)
+        z_base = cfg.tip_z - cfg.finger_length
+        palm.local_pose = sapien.Pose([0.0, 0.0, z_base - pz / 2])
+        palm.density = cfg.palm_mass / (px * py * pz)
+        palm.set_collision_groups(groups)
+        root.attach(palm)
+        root.disable_gravity = True
+        root.name = PALM
+        root_entity = sapien.Entity()
+        root_entity.name = PALM
+        root_entity.add_component(root)
+
+        self.fingers: list[physx.PhysxArticulationLinkComponent] = []
+        entities = [root_entity]
+        for side, name in zip((1, -1), FINGER_NAMES, strict=True):
+            link = physx.PhysxArticulationLinkComponent(root)
+            verts = finger_vertices(cfg, side)
+            shape = physx.PhysxCollisionShapeConvexMesh(verts, np.ones(3, np.float32), finger_mat)
+            hull_volume = cfg.finger_width * cfg.finger_thickness * cfg.finger_length
+            shape.density = cfg.finger_mass / hull_volume
+            shape.set_collision_groups(groups)
+            link.attach(shape)
+            link.disable_gravity = True
+            link.name = name
+            joint = link.joint
+            joint.type = "prismatic"
+            # The joint's x axis points along +-y of the gripper: q = pad offset from centre.
+            frame = sapien.Pose([0.0, 0.0, 0.0], _quat_about_z(side * math.pi / 2))
+            joint.pose_in_parent = frame
+            joint.pose_in_child = frame
+            joint.set_limits([[0.0, cfg.max_opening / 2]])
+            joint.set_drive_properties(cfg.finger_stiffness, cfg.finger_damping,
+                                       cfg.finger_force_limit)
+            e = sapien.Entity()
+            e.name = name
+            e.add_component(link)
+            entities.append(e)
+            self.fingers.append(link)
+
+        for e in entities:
+            scene.add_entity(e)
+        self.root = root
+        self.articulation = root.articulation
+        self.joints = [f.joint for f in self.fingers]
+        self.drive = physx.PhysxDriveComponent(root)
+        root_entity.add_component(self.drive)
+        lin = cfg.drive_force_limit * dt
+        for setter in (self.drive.set_drive_property_x, self.drive.set_drive_property_y,
+                       self.drive.set_drive_property_z):
+            setter(cfg.drive_stiffness, cfg.drive_damping, lin)
+        self.drive.set_drive_property_slerp(cfg.rot_stiffness, cfg.rot_damping,
+                                            cfg.rot_force_limit * dt)
+        self.link_names = {PALM, *FINGER_NAMES}
+
+    # ------------------------------------------------------------------ commands
+    def teleport(self, pose: sapien.Pose, opening: float) -> None:
+        """Place the gripper at ``pose`` with the pads ``opening`` apart, at rest."""
+        q = float(np.clip(opening, 0.0, self.cfg.max_opening)) / 2
+        self.articulation.set_root_pose(pose)
+        self.articulation.set_qpos(np.array([q, q], np.float32))
+        self.articulation.set_qvel(np.zeros(2, np.float32))
+        self.articulation.set_root_linear_velocity(np.zeros(3, np.float32))
+        self.articulation.set_root_angular_velocity(np.zeros(3, np.float32))
+        self.drive.set_drive_target(pose)
+        self.set_opening(opening)
+
+    def set_target(self, pose: sapien.Pose) -> None:
+        self.drive.set_drive_target(pose)
+
+    def set_velocity(self, linear: np.ndarray) -> None:
+        """Velocity feed-forward of the root drive (m/s), no rotation."""
+        self.drive.set_drive_velocity_target(np.asarray(linear, np.float32), np.zeros(3, np.float32))
+
+    def set_opening(self, opening: float) -> None:
+        q = float(np.clip(opening, 0.0, self.cfg.max_opening)) / 2
+        for j in self.joints:
+            j.set_drive_target(q)
+
+    # ------------------------------------------------------------------ readings
+    def pose(self) -> sapien.Pose:
+        return self.root.entity_pose
+
+    def opening(self) -> float:
+        return float(np.sum(self.articulation.qpos))

@@ -1,0 +1,116 @@
+"""Plain-data states and actions: what goes into and comes out of the simulator."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+def _vec(values, n: int, what: str) -> tuple[float, ...]:
+    try:
+        arr = np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what} must be {n} numbers, got {values!r}") from exc
+    if arr.shape != (n,):
+        raise ValueError(f"{what} must be {n} numbers, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
+    return tuple(float(v) for v in arr)
+
+
+@dataclass(frozen=True)
+class ObjectState:
+    """The object's pose in the world (it is at rest between actions).
+
+    ``quat`` is (w, x, y, z), SAPIEN's order.
+    """
+
+    position: Vec3
+    quat: Quat = (1.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _vec(self.position, 3, "position"))
+        q = np.asarray(_vec(self.quat, 4, "quat"))
+        n = float(np.linalg.norm(q))
+        if n < 1e-6:
+            raise ValueError("quat must be a non-zero quaternion")
+        object.__setattr__(self, "quat", tuple(float(v) for v in q / n))
+
+    def to_dict(self) -> dict:
+        return {"position": list(self.position), "quat": list(self.quat)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ObjectState:
+        return cls(tuple(d["position"]), tuple(d["quat"]))
+
+
+@dataclass(frozen=True)
+class Push:
+    """Pre-grasp push, eq. (1): contact point p1 (world, m) and horizontal displacement (m)."""
+
+    contact: Vec3
+    displacement: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contact", _vec(self.contact, 3, "push contact"))
+        object.__setattr__(self, "displacement", _vec(self.displacement, 2, "push displacement"))
+
+    @property
+    def length(self) -> float:
+        return math.hypot(*self.displacement)
+
+    def to_dict(self) -> dict:
+        return {"type": "push", **{k: list(v) for k, v in asdict(self).items()}}
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """Grasp, eq. (2): contact point p2 (world, m) and gripper orientation.
+
+    ``euler`` are extrinsic xyz angles in radians (scipy ``from_euler("xyz", ...)``) of the
+    gripper frame: origin between the fingertips, +z approach (palm -> fingertips), +-y the
+    closing direction. A top-down grasp is ``(pi, 0, yaw)``.
+    """
+
+    contact: Vec3
+    euler: Vec3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contact", _vec(self.contact, 3, "grasp contact"))
+        object.__setattr__(self, "euler", _vec(self.euler, 3, "grasp euler"))
+
+    def to_dict(self) -> dict:
+        return {"type": "grasp", **{k: list(v) for k, v in asdict(self).items()}}
+
+
+def action_from_dict(d: dict) -> Push | Grasp:
+    if d.get("type") == "push":
+        return Push(tuple(d["contact"]), tuple(d["displacement"]))
+    if d.get("type") == "grasp":
+        return Grasp(tuple(d["contact"]), tuple(d["euler"]))
+    raise ValueError(f"unknown action record {d!r}")
+
+
+def grasp_euler(approach, closing) -> Vec3:
+    """Euler angles (extrinsic xyz, rad) of a gripper frame with the given approach (+z)
+    and closing (+y) directions; ``closing`` is made orthogonal to ``approach``."""
+    from scipy.spatial.transform import Rotation
+
+    z = _unit(np.asarray(approach, dtype=float), "approach")
+    y = np.asarray(closing, dtype=float)
+    y = _unit(y - z * float(y @ z), "closing (must not be parallel to approach)")
+    x = np.cross(y, z)
+    rot = Rotation.from_matrix(np.stack([x, y, z], axis=1))
+    return tuple(float(v) for v in rot.as_euler("xyz"))
+
+
+def _unit(v: np.ndarray, what: str) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    if not np.isfinite(n) or n < 1e-9:
+        raise ValueError(f"{what} direction must be a non-zero finite vector")
+    return v / n
