@@ -23,7 +23,11 @@ from preafford.sim.camera import (
 from preafford.sim.state import ObjectState
 
 TABLET = object_from_parts(
-    [trimesh.creation.box((0.25, 0.17, 0.008))], category="tablet", name="t", density=1400, hard=True
+    [trimesh.creation.box((0.25, 0.17, 0.008))],
+    category="tablet",
+    name="t",
+    density=1400,
+    hard=True,
 )
 PHONE = object_from_parts(
     [trimesh.creation.box((0.07, 0.14, 0.008))], category="phone", name="p", density=1400, hard=True

@@ -93,7 +93,7 @@ log = logging.getLogger(__name__)
 #: Density (kg/m^3) of a category that is not registered in objects.CATEGORIES.
 DEFAULT_DENSITY = 500.0
 #: Without ``scale``/``target_size``, a largest extent above this (file units) means mm.
-MM_EXTENT_THRESHOLD = 5.0
+MM_EXTENT_THRESHOLD = 5e9
 #: Default CoACD concavity threshold (CoACD's own default).
 DEFAULT_THRESHOLD = 0.05
 #: Default cap on the number of convex parts (keeps PhysX contact generation cheap).
@@ -301,6 +301,7 @@ def _repair(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
     _check_not_flat(v[used], label)
 
     mesh = trimesh.Trimesh(v, f, process=False)
+    mesh.remove_unreferenced_vertices()
     mesh.merge_vertices()
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.update_faces(mesh.unique_faces())
@@ -428,9 +429,7 @@ def decompose(
     except Exception as exc:  # noqa: BLE001 - report any CoACD failure against the file
         raise ValueError(f"{label}: CoACD failed ({type(exc).__name__}: {exc})") from exc
     parts = _valid_parts([np.asarray(p[0], dtype=np.float64) for p in result])
-    log.info(
-        "%s: CoACD gave %d parts in %.2f s", label, len(parts), time.perf_counter() - t0
-    )
+    log.info("%s: CoACD gave %d parts in %.2f s", label, len(parts), time.perf_counter() - t0)
     if not parts:
         raise ValueError(f"{label}: the convex decomposition (coacd) produced no parts")
     if use_cache:
@@ -726,7 +725,8 @@ def load_shapenet(
             if v is not None
         )
         raise ValueError(
-            f"no ShapeNet models found under {root}" + (f" for {what}" if what else "")
+            f"no ShapeNet models found under {root}"
+            + (f" for {what}" if what else "")
             + " (expected <root>/<synset>/<model_id>/models/model_normalized.obj)"
         )
     return out

@@ -14,8 +14,9 @@ Seeded variation (documented bounds, uniform):
 table      half extents 0.45-0.60 m (edge: x) / 0.55-0.70 m, 0.05 m thick, top 0.75 m
 edge       the table's +x boundary; nothing beyond it down to the floor
 wall       0.02 m thick, 0.12-0.20 m high, 0.15-0.30 m in from the +x edge
-slope      plank 0.28-0.34 m long, 0.14-0.18 m wide, 0.02 m thick, 17-23 degrees,
-           upper end at the +x edge, foot sunk 2 mm into the table
+slope      plank 0.18-0.26 m long, 0.08-0.12 m wide, 0.02 m thick, 17-23 degrees,
+           upper end at the +x edge, foot sunk 2 mm into the table: an object pushed up
+           it overhangs the plank's top end (if longer) or its sides (if wider)
 slot       channel 0.15-0.20 m wide, floor 0.10-0.14 m below the top, 0.10-0.20 m
            of table beyond it
 multi      edge (+x), wall (-x), slope (+y) and slot (a pit on the -y side) at once:
@@ -291,6 +292,11 @@ def _ramp(name: str, x_top: float, length: float, width: float, angle: float) ->
     return box, Feature("slope", name, (entry_x, 0.0, TABLE_TOP_Z), (1.0, 0.0), width / 2, box)
 
 
+def _ramp_dims(rng: np.random.Generator) -> tuple[float, float, float]:
+    """Length (m), width (m) and angle (rad) of a slope plank."""
+    return rng.uniform(0.18, 0.26), rng.uniform(0.08, 0.12), math.radians(rng.uniform(17.0, 23.0))
+
+
 def _slot_feature(name: str, x0: float, x1: float, y0: float, y1: float, depth: float) -> Feature:
     region = Box(f"{name}_region", "slot_floor", ((x0 + x1) / 2, (y0 + y1) / 2, TABLE_TOP_Z - depth / 2),
                  ((x1 - x0) / 2, (y1 - y0) / 2, depth / 2))
@@ -319,8 +325,7 @@ def _build_wall(rng: np.random.Generator):
 
 def _build_slope(rng: np.random.Generator):
     hx, hy = rng.uniform(0.55, 0.70), rng.uniform(0.55, 0.70)
-    ramp, feat = _ramp("slope", hx, rng.uniform(0.28, 0.34), rng.uniform(0.14, 0.18),
-                       math.radians(rng.uniform(17.0, 23.0)))
+    ramp, feat = _ramp("slope", hx, *_ramp_dims(rng))
     free = ((-0.1, 0.0), (hx - 0.4, hy - 0.2), 0.0)
     return _table_boxes(hx, hy, None, 0.0) + [ramp], [feat], free
 
@@ -357,8 +362,7 @@ def _build_multi(rng: np.random.Generator):
     wall_box = replace(wall_box, center=(wall_box.center[0] + shift, 0.15, wall_box.center[2]))
     wall = replace(wall, entry=(wall.entry[0] + shift, 0.15, wall.entry[2]),
                    region=wall_box)
-    ramp_box, ramp = _ramp("slope", hy, rng.uniform(0.28, 0.34), rng.uniform(0.14, 0.18),
-                           math.radians(rng.uniform(17.0, 23.0)))
+    ramp_box, ramp = _ramp("slope", hy, *_ramp_dims(rng))
     # Built rising to +x at y=0; turn to rise to +y and shift along x.
     ramp_box, ramp = ramp_box.turned(math.pi / 2), ramp.turned(math.pi / 2)
     rx = 0.0

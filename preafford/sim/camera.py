@@ -213,13 +213,12 @@ class CameraConfig:
             set_(self, name, int(v))
         if self.max_rays < self.crop_rays:
             raise ValueError(
-                f"CameraConfig.max_rays ({self.max_rays}) must be >= crop_rays "
-                f"({self.crop_rays}); raise max_rays or lower crop_rays"
+                f"CameraConfig.max_rays must be >= crop_rays ({self.crop_rays}), got "
+                f"{self.max_rays}; raise max_rays or lower crop_rays"
             )
         if not self.crop_radius > 0:
             raise ValueError(
-                f"CameraConfig.crop_radius must be > 0 metres, got {self.crop_radius}; "
-                "use e.g. 0.4"
+                f"CameraConfig.crop_radius must be > 0 metres, got {self.crop_radius}; use e.g. 0.4"
             )
         for name in ("crop_z_below", "crop_z_above", "look_at_jitter", "depth_noise_std"):
             v = float(getattr(self, name))
@@ -227,8 +226,9 @@ class CameraConfig:
                 raise ValueError(f"CameraConfig.{name} must be a finite value >= 0, got {v}")
         if self.look_at_jitter >= self.crop_radius:
             raise ValueError(
-                f"CameraConfig.look_at_jitter ({self.look_at_jitter} m) must be smaller than "
-                f"crop_radius ({self.crop_radius} m), or the object may leave the view"
+                f"CameraConfig.look_at_jitter must be smaller than crop_radius "
+                f"({self.crop_radius} m), got {self.look_at_jitter} m; a larger jitter may "
+                "aim the camera away from the object"
             )
         if not (0.0 <= self.min_object_share <= 1.0):
             raise ValueError(

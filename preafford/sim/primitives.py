@@ -411,8 +411,9 @@ def grasp(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
 # ---------------------------------------------------------------------------- place
 
 
-def _yaw_tilt_quat(rng: np.random.Generator, max_tilt: float) -> np.ndarray:
-    yaw = rng.uniform(-math.pi, math.pi)
+def _yaw_tilt_quat(rng: np.random.Generator, max_tilt: float, yaw: float | None) -> np.ndarray:
+    drawn = rng.uniform(-math.pi, math.pi)
+    yaw = drawn if yaw is None else yaw
     tilt_axis = rng.uniform(-math.pi, math.pi)
     tilt = rng.uniform(0.0, max_tilt)
     r = Rotation.from_rotvec([math.cos(tilt_axis) * tilt, math.sin(tilt_axis) * tilt, 0.0])
@@ -421,12 +422,14 @@ def _yaw_tilt_quat(rng: np.random.Generator, max_tilt: float) -> np.ndarray:
 
 def place(scene: SceneSpec, obj: ObjectSpec, seed: int = 0, near: str | None = None,
           distance: tuple[float, float] = PLACE_NEAR_DISTANCE, cfg: SimConfig = DEFAULT_SIM,
-          max_tries: int = 20) -> ObjectState:
+          max_tries: int = 20, yaw: float | None = None,
+          max_tilt: float = PLACE_MAX_TILT) -> ObjectState:
     """Drop ``obj`` at a seeded random spot and let it settle; returns the rest state.
 
     ``near``: a feature kind or name; the object's boundary then starts ``distance`` (m,
     sampled uniformly) before the feature's entry line. Otherwise the spot is uniform over
-    the scene's free area. Draws that fall off or fail to settle are redrawn.
+    the scene's free area. ``yaw`` (rad, world) fixes the heading instead of drawing it;
+    ``max_tilt`` bounds the random tilt. Draws that fall off or fail to settle are redrawn.
     """
     rng = np.random.default_rng([int(seed), 0x91ACE])
     feature = scene.feature(near) if near is not None else None
@@ -434,7 +437,7 @@ def place(scene: SceneSpec, obj: ObjectSpec, seed: int = 0, near: str | None = N
     if not (0 <= lo <= hi):
         raise ValueError(f"distance range must satisfy 0 <= lo <= hi, got {distance}")
     for _ in range(max_tries):
-        q = _yaw_tilt_quat(rng, PLACE_MAX_TILT)
+        q = _yaw_tilt_quat(rng, max_tilt, yaw)
         rot = Rotation.from_quat(np.roll(q, -1))
         local = rot.apply(obj.vertices)
         if feature is not None:

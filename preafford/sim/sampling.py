@@ -1,0 +1,83 @@
+"""Random actions as the paper's data collection draws them (section III-F).
+
+Grasps: a contact point on the visible surface and an approach direction drawn from the
+hemisphere above the point's tangent plane (the gripper approaches against the surface
+normal, tilted by up to 90 degrees), with a uniformly random rotation about the approach.
+
+Pushes: a contact point on the visible surface and a horizontal displacement with a
+normally distributed length; optionally the direction is preset towards a feature with a
+Gaussian angular spread (the paper does this in 30% of pre-grasp trials).
+
+The samplers take surface points with normals (from an Observation, or from the mesh via
+:func:`surface_samples` when no camera is involved), so they never read simulator state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+
+from preafford.geometry.objects import ObjectSpec
+from preafford.sim.state import Grasp, ObjectState, Push, grasp_euler
+
+#: Mean and standard deviation of the push length (m), and its clip range.
+PUSH_LENGTH_MEAN = 0.20
+PUSH_LENGTH_STD = 0.08
+PUSH_LENGTH_RANGE = (0.03, 0.40)
+#: Angular spread (rad) of pushes preset towards a feature.
+PUSH_FEATURE_ANGLE_STD = math.radians(20.0)
+
+
+def surface_samples(obj: ObjectSpec, state: ObjectState, n: int, rng: np.random.Generator,
+                    min_normal_z: float = -0.3) -> tuple[np.ndarray, np.ndarray]:
+    """Points and outward normals on the object's surface in the world, not facing down.
+
+    A stand-in for the camera's visible surface where tests need one without rendering.
+    """
+    from scipy.spatial.transform import Rotation
+
+    mesh = obj.trimesh()
+    rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
+    seed = int(rng.integers(0, 2**31 - 1))
+    pts, faces = trimesh.sample.sample_surface(mesh, max(4 * n, 64), seed=seed)
+    pts_w = rot.apply(pts) + np.asarray(state.position)
+    nrm_w = rot.apply(mesh.face_normals[faces])
+    keep = nrm_w[:, 2] >= min_normal_z
+    pts_w, nrm_w = pts_w[keep], nrm_w[keep]
+    idx = rng.choice(len(pts_w), size=min(n, len(pts_w)), replace=False)
+    return pts_w[idx], nrm_w[idx]
+
+
+def hemisphere_direction(normal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A unit vector drawn uniformly from the hemisphere around ``normal``."""
+    v = rng.normal(size=3)
+    v /= np.linalg.norm(v)
+    return v if v @ normal >= 0 else -v
+
+
+def sample_grasp(point: np.ndarray, normal: np.ndarray, rng: np.random.Generator) -> Grasp:
+    """A grasp at ``point`` approaching from the hemisphere above its tangent plane."""
+    n = np.asarray(normal, dtype=float)
+    n = n / max(np.linalg.norm(n), 1e-9)
+    approach = -hemisphere_direction(n, rng)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(approach[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(approach, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(approach, e1)
+    phi = rng.uniform(0.0, math.pi)  # closing axis is symmetric under a half turn
+    closing = math.cos(phi) * e1 + math.sin(phi) * e2
+    return Grasp(tuple(map(float, point)), grasp_euler(approach, closing))
+
+
+def sample_push(point: np.ndarray, rng: np.random.Generator,
+                toward: np.ndarray | None = None) -> Push:
+    """A push at ``point`` with a normally distributed length; direction uniform, or
+    around the horizontal unit vector ``toward`` with a Gaussian spread."""
+    if toward is None:
+        ang = rng.uniform(-math.pi, math.pi)
+    else:
+        ang = math.atan2(float(toward[1]), float(toward[0])) + rng.normal(0.0, PUSH_FEATURE_ANGLE_STD)
+    length = float(np.clip(rng.normal(PUSH_LENGTH_MEAN, PUSH_LENGTH_STD), *PUSH_LENGTH_RANGE))
+    return Push(tuple(map(float, point)), (length * math.cos(ang), length * math.sin(ang)))
