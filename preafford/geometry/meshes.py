@@ -93,7 +93,7 @@ log = logging.getLogger(__name__)
 #: Density (kg/m^3) of a category that is not registered in objects.CATEGORIES.
 DEFAULT_DENSITY = 500.0
 #: Without ``scale``/``target_size``, a largest extent above this (file units) means mm.
-MM_EXTENT_THRESHOLD = 5e9
+MM_EXTENT_THRESHOLD = 5.0
 #: Default CoACD concavity threshold (CoACD's own default).
 DEFAULT_THRESHOLD = 0.05
 #: Default cap on the number of convex parts (keeps PhysX contact generation cheap).
@@ -171,6 +171,8 @@ def load_object(
         raise ValueError(f"{label}: rest must be 'file' or 'largest_face', got {rest!r}")
     if decomposition not in ("coacd", "hull"):
         raise ValueError(f"{label}: decomposition must be 'coacd' or 'hull', got {decomposition!r}")
+    if not path.exists():
+        raise FileNotFoundError(f"mesh file not found: {label}")
     hard = _default_hard(category, hard, label)
     cat = _registered_category(category)
     if density is None:

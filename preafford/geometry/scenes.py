@@ -14,7 +14,7 @@ Seeded variation (documented bounds, uniform):
 table      half extents 0.45-0.60 m (edge: x) / 0.55-0.70 m, 0.05 m thick, top 0.75 m
 edge       the table's +x boundary; nothing beyond it down to the floor
 wall       0.02 m thick, 0.12-0.20 m high, 0.15-0.30 m in from the +x edge
-slope      plank 0.18-0.26 m long, 0.08-0.12 m wide, 0.02 m thick, 17-23 degrees,
+slope      plank 0.12-0.18 m long, 0.08-0.12 m wide, 0.02 m thick, 17-23 degrees,
            upper end at the +x edge, foot sunk 2 mm into the table: an object pushed up
            it overhangs the plank's top end (if longer) or its sides (if wider)
 slot       channel 0.15-0.20 m wide, floor 0.10-0.14 m below the top, 0.10-0.20 m
@@ -294,7 +294,7 @@ def _ramp(name: str, x_top: float, length: float, width: float, angle: float) ->
 
 def _ramp_dims(rng: np.random.Generator) -> tuple[float, float, float]:
     """Length (m), width (m) and angle (rad) of a slope plank."""
-    return rng.uniform(0.18, 0.26), rng.uniform(0.08, 0.12), math.radians(rng.uniform(17.0, 23.0))
+    return rng.uniform(0.12, 0.18), rng.uniform(0.08, 0.12), math.radians(rng.uniform(17.0, 23.0))
 
 
 def _slot_feature(name: str, x0: float, x1: float, y0: float, y1: float, depth: float) -> Feature:

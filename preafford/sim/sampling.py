@@ -81,3 +81,30 @@ def sample_push(point: np.ndarray, rng: np.random.Generator,
         ang = math.atan2(float(toward[1]), float(toward[0])) + rng.normal(0.0, PUSH_FEATURE_ANGLE_STD)
     length = float(np.clip(rng.normal(PUSH_LENGTH_MEAN, PUSH_LENGTH_STD), *PUSH_LENGTH_RANGE))
     return Push(tuple(map(float, point)), (length * math.cos(ang), length * math.sin(ang)))
+
+
+def axis_grasps(obj: ObjectSpec, state: ObjectState, inset: float = 0.02,
+                lateral: tuple[float, ...] = (-0.3, 0.0, 0.3)) -> list[Grasp]:
+    """Grasps aligned with the object's own axes: at both ends of its longest axis and of
+    its middle axis, approaching along that axis, closing across its thinnest axis.
+
+    These are the grasps a flat object offers once part of it overhangs or is raised;
+    ``inset`` (m) is how far inside the end the grasp point lies, ``lateral`` the offsets
+    across the end as fractions of its half width.
+    """
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
+    center = np.asarray(state.position)
+    ext = obj.extents
+    thin, mid, long_ = np.argsort(ext)
+    axes = np.eye(3)
+    out: list[Grasp] = []
+    for along, across in ((long_, mid), (mid, long_)):
+        for sign in (1.0, -1.0):
+            end = axes[along] * sign
+            for frac in lateral:
+                local = end * (ext[along] / 2 - inset) + axes[across] * frac * ext[across] / 2
+                out.append(Grasp(tuple(map(float, rot.apply(local) + center)),
+                                 grasp_euler(-rot.apply(end), rot.apply(axes[thin]))))
+    return out

@@ -1,0 +1,61 @@
+"""Benchmarks printed as JSON by ``preafford bench ...``: median wall seconds of real work."""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+
+def _median_time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def bench_sim(repeats: int = 20, category: str = "tablet", scene_name: str = "edge") -> dict:
+    """Median wall time of a push trial, a grasp trial, a scene build and an observation."""
+    from preafford.geometry import make_object, make_scene
+    from preafford.sim import Grasp, Push, grasp, observe, place, push
+    from preafford.sim.sampling import sample_grasp, surface_samples
+    from preafford.sim.world import World
+
+    scene = make_scene(scene_name, seed=0)
+    obj = make_object(category, seed=0)
+    state = place(scene, obj, seed=0)
+    c = np.asarray(state.position)
+    top = c + np.array([0.0, 0.0, obj.extents[2] / 2])
+    push_action = Push(tuple(top), (0.1, 0.0))
+    rng = np.random.default_rng(0)
+    pts, nrm = surface_samples(obj, state, 32, rng)
+    grasps = [sample_grasp(p, n, rng) for p, n in zip(pts, nrm, strict=True)]
+    top_down = Grasp(tuple(top), (math.pi, 0.0, 0.0))
+    it = iter(range(10**9))
+
+    def one_grasp() -> None:
+        i = next(it)
+        grasp(scene, obj, state, grasps[i % len(grasps)] if i % 2 else top_down)
+
+    out = {
+        "scene": scene_name,
+        "category": category,
+        "repeats": repeats,
+        "build_s": _median_time(lambda: World(scene, obj, state), repeats),
+        "push_s": _median_time(lambda: push(scene, obj, state, push_action), repeats),
+        "grasp_s": _median_time(one_grasp, repeats),
+        "observe_s": _median_time(lambda: observe(scene, obj, state, seed=0), repeats),
+    }
+    # A labelled trial: one primitive (push and grasp alike) plus the observation it needs.
+    per_trial = (out["push_s"] + out["grasp_s"]) / 2 + out["observe_s"]
+    out["trials_per_core_hour"] = round(3600.0 / per_trial)
+    out["cores"] = os.cpu_count()
+    return out

@@ -1,0 +1,199 @@
+"""Physics outcomes of the primitives on a tablet-like slab (independent of the categories)."""
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from preafford.config import PhysicsConfig, SimConfig
+from preafford.geometry import make_scene
+from preafford.geometry.objects import object_from_parts
+from preafford.sim import Grasp, ObjectState, Push, grasp, place, push
+from preafford.sim.sampling import axis_grasps
+
+
+def slab(seed: int = 0):
+    """A tablet-like slab with seeded proportions (0.20-0.28 x 0.14-0.19 x 6-10 mm)."""
+    rng = np.random.default_rng(seed)
+    dims = (rng.uniform(0.20, 0.28), rng.uniform(0.14, 0.19), rng.uniform(0.006, 0.010))
+    return object_from_parts([trimesh.creation.box(dims)], category="tablet", name=f"slab{seed}",
+                             density=1300.0, hard=True)
+
+
+def tilt_deg(state: ObjectState) -> float:
+    up = Rotation.from_quat(np.roll(state.quat, -1)).apply([0.0, 0.0, 1.0])
+    return math.degrees(math.acos(np.clip(abs(up[2]), -1.0, 1.0)))
+
+
+def best_axis_grasp(scene, obj, state) -> bool:
+    return any(grasp(scene, obj, state, g).success for g in axis_grasps(obj, state))
+
+
+@pytest.fixture(scope="module")
+def edge_scene():
+    return make_scene("edge", seed=0, yaw=0.0)
+
+
+@pytest.fixture(scope="module")
+def tablet():
+    return slab(0)
+
+
+def resting(obj, x=0.0, y=0.0):
+    return ObjectState((x, y, 0.75 + obj.extents[2] / 2))
+
+
+def test_central_push_moves_the_object_by_the_displacement(edge_scene, tablet):
+    state = resting(tablet)
+    rear = (-tablet.extents[0] / 2, 0.0, 0.75 + tablet.extents[2])
+    after, out = push(edge_scene, tablet, state, Push(rear, (0.10, 0.0)))
+    moved = np.linalg.norm(np.asarray(out.object_displacement))
+    assert moved == pytest.approx(0.10, abs=0.01)
+    assert out.contacted and out.safe
+    assert math.degrees(out.rotation) < 2.0
+    assert out.gripper_object_displacement < 0.01
+    # The trajectory is sampled at ~30 Hz for animation.
+    t = np.asarray(out.trajectory.t)
+    assert len(t) > 30 and np.median(np.diff(t)) == pytest.approx(1 / 30, abs=0.005)
+
+
+def test_flat_slab_in_the_open_cannot_be_grasped(edge_scene, tablet):
+    state = resting(tablet)
+    top = (0.0, 0.0, 0.75 + tablet.extents[2])
+    assert not grasp(edge_scene, tablet, state, Grasp(top, (math.pi, 0.0, 0.0))).success
+    assert not best_axis_grasp(edge_scene, tablet, state)
+
+
+def test_push_off_the_edge_is_flagged(edge_scene, tablet):
+    state = resting(tablet)
+    rear = (-tablet.extents[0] / 2, 0.0, 0.75 + tablet.extents[2])
+    _, out = push(edge_scene, tablet, state, Push(rear, (0.48, 0.0)))
+    assert out.flags.fell_off
+    assert not out.safe
+
+
+def test_gripper_hitting_the_ramp_is_flagged():
+    scene = make_scene("slope", seed=0, yaw=0.0)
+    obj = slab(1)
+    foot = scene.feature("slope").entry
+    state = resting(obj, x=foot[0] - 0.05 - obj.extents[0] / 2)
+    rear = (state.position[0] - obj.extents[0] / 2, 0.0, state.position[2])
+    _, out = push(scene, obj, state, Push(rear, (0.05 + obj.extents[0] + 0.05, 0.0)))
+    assert out.flags.gripper_collision
+    assert out.flags.max_env_force > 30.0
+
+
+def test_start_pose_in_collision_is_flagged_and_nothing_moves(edge_scene, tablet):
+    state = resting(tablet)
+    # An end grasp closing across the thickness puts the lower finger inside the table.
+    out = grasp(edge_scene, tablet, state, axis_grasps(tablet, state)[1])
+    assert out.flags.start_in_collision
+    assert not out.success
+    assert np.allclose(out.state_after.position, state.position, atol=1e-4)
+
+
+def test_blow_up_is_reported_and_never_a_success(edge_scene, tablet):
+    # A speed limit below any real motion makes every moving step count as a blow-up.
+    cfg = SimConfig(physics=replace(PhysicsConfig(), max_linear_speed=1e-3))
+    state = resting(tablet)
+    grasps = axis_grasps(tablet, state)
+    out = grasp(edge_scene, tablet, state, grasps[0], cfg=cfg)
+    assert out.flags.blew_up or out.flags.start_in_collision
+    assert not out.success
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [
+        (lambda c: Push((math.nan, 0.0, 0.75), (0.1, 0.0)), "finite"),
+        (lambda c: Push(c, (5.0, 0.0)), "exceeds the limit"),
+        (lambda c: Push(c, (0.0, 0.0)), "zero"),
+        (lambda c: Push((0.4, 0.4, 0.9), (0.1, 0.0)), "from the object's surface"),
+        (lambda c: Grasp((0.0, 0.0, 1.5), (math.pi, 0.0, 0.0)), "from the object's surface"),
+        (lambda c: Grasp(c, (math.inf, 0.0, 0.0)), "finite"),
+    ],
+)
+def test_invalid_actions_raise_with_a_reason(edge_scene, tablet, action, message):
+    state = resting(tablet)
+    top = (0.0, 0.0, 0.75 + tablet.extents[2])
+    with pytest.raises(ValueError, match=message):
+        a = action(top)
+        (push if isinstance(a, Push) else grasp)(edge_scene, tablet, state, a)
+
+
+def test_state_penetrating_the_table_is_rejected(edge_scene, tablet):
+    with pytest.raises(ValueError, match="penetrates the scene"):
+        push(edge_scene, tablet, ObjectState((0.0, 0.0, 0.74)), Push((0.0, 0.0, 0.745), (0.1, 0.0)))
+
+
+_SUBPROCESS = """
+import json, sys
+sys.path.insert(0, {root!r})
+from tests.test_sim import slab, resting
+from preafford.geometry import make_scene
+from preafford.sim import Push, push
+obj = slab(0)
+state = resting(obj)
+_, out = push(make_scene("edge", 0, yaw=0.0), obj, state,
+              Push((-obj.extents[0] / 2, 0.01, 0.755), (0.12, 0.03)))
+print(json.dumps(out.trajectory.object))
+"""
+
+
+def test_same_inputs_bit_identical_in_two_processes():
+    import pathlib
+
+    root = str(pathlib.Path(__file__).resolve().parents[1])
+    runs = [
+        subprocess.run([sys.executable, "-c", _SUBPROCESS.format(root=root)], capture_output=True,
+                       text=True, check=True).stdout
+        for _ in range(2)
+    ]
+    assert runs[0] == runs[1]
+    assert len(json.loads(runs[0])) > 10
+
+
+def _feature_trial(name: str, seed: int) -> tuple[bool, bool]:
+    """Scripted push of a slab into ``name``'s feature; (graspable before, after)."""
+    scene = make_scene(name, seed)
+    f = scene.feature(name)
+    obj = slab(seed)
+    a = np.asarray(f.approach)
+    heading = math.atan2(a[1], a[0]) + np.random.default_rng(seed).normal(0.0, 0.15)
+    state = place(scene, obj, seed=seed, near=name, distance=(0.02, 0.08), yaw=heading, max_tilt=0)
+    verts = Rotation.from_quat(np.roll(state.quat, -1)).apply(obj.vertices) + state.position
+    along = (verts[:, :2] - np.asarray(f.entry[:2])) @ a
+    length = obj.extents.max()
+    push_len = {
+        "edge": -along.max() + 0.4 * length,  # ~40 % overhang
+        "slot": -along.max() + 0.6 * length,  # the leading part drops into the slot
+        "slope": -along.min() - 0.006,  # trailing end stops just before the ramp's foot
+        "wall": -along.max() + 0.10,  # pressed against the wall
+    }[name]
+    c = state.position
+    after, out = push(scene, obj, state, Push((c[0], c[1], c[2] + obj.extents[2] / 2),
+                                             tuple(a * push_len)))
+    return best_axis_grasp(scene, obj, state), (out.safe and best_axis_grasp(scene, obj, after)), after
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["edge", "slot", "slope"])
+def test_scripted_push_into_a_feature_makes_a_slab_graspable(name):
+    trials = [_feature_trial(name, seed) for seed in range(10)]
+    assert not any(before for before, _, _ in trials)
+    assert sum(after for _, after, _ in trials) >= 8
+
+
+@pytest.mark.slow
+def test_wall_push_leaves_the_slab_flat_and_ungraspable():
+    """What the wall really does (notes/sapien.md): a horizontal push never tilts a flat
+    object against it, so it stays ungraspable."""
+    trials = [_feature_trial("wall", seed) for seed in range(5)]
+    assert all(tilt_deg(after) < 2.0 for _, _, after in trials)
+    assert not any(after for _, after, _ in trials)
