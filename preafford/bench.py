@@ -59,3 +59,23 @@ def bench_sim(repeats: int = 20, category: str = "tablet", scene_name: str = "ed
     out["trials_per_core_hour"] = round(3600.0 / per_trial)
     out["cores"] = os.cpu_count()
     return out
+
+
+def bench_collect(trials: int = 40) -> dict:
+    """End-to-end collection throughput on one core: trials, observations, storage."""
+    import tempfile
+    from pathlib import Path
+
+    from preafford.learning.collect import CollectConfig, collect
+
+    out: dict = {"trials": trials}
+    for kind in ("grasp", "pregrasp"):
+        with tempfile.TemporaryDirectory() as d:
+            cfg = CollectConfig(kind=kind, shard_size=max(1, trials // 4))
+            collect(cfg, Path(d) / "warm", 2, workers=1, progress=False)  # imports, caches
+            report = collect(cfg, Path(d) / kind, trials, start=10_000, workers=1, progress=False)
+        out[f"{kind}_s_per_trial"] = report.seconds / trials
+        out[f"{kind}_interactions_per_core_hour"] = round(3600.0 * trials / report.seconds)
+        out[f"{kind}_success_share" if kind == "grasp" else "pregrasp_safe_share"] = (
+            report.successes / trials)
+    return out

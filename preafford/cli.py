@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -14,6 +15,8 @@ app = typer.Typer(
 )
 bench_app = typer.Typer(help="Benchmarks; each prints one JSON object.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
+data_app = typer.Typer(help="Inspect and merge collected datasets.", no_args_is_help=True)
+app.add_typer(data_app, name="data")
 
 
 @app.command()
@@ -33,6 +36,21 @@ def info() -> None:
         typer.echo(f"  {name:<11} hard={o.hard!s:<5} seed 0: {ext} m, {o.mass:.3f} kg")
 
 
+@app.command()
+def demo(
+    scene: Annotated[str, typer.Option(help="Scene: edge, wall, slope, slot or multi.")] = "edge",
+    category: Annotated[str, typer.Option("--object", help="Object category.")] = "tablet",
+    seed: Annotated[int, typer.Option(help="Seed of the scene, shape and placement.")] = 0,
+) -> None:
+    """Simulate one scripted pre-grasp: place, push towards the nearest feature, grasp.
+
+    Prints the grasp result before and after the push as JSON.
+    """
+    from preafford.sim.demo import scripted_pregrasp
+
+    typer.echo(json.dumps(scripted_pregrasp(scene, category, seed), indent=2))
+
+
 @bench_app.command("sim")
 def bench_sim_cmd(
     repeats: Annotated[int, typer.Option(help="Timed repeats per measurement.")] = 20,
@@ -43,6 +61,80 @@ def bench_sim_cmd(
     from preafford.bench import bench_sim
 
     typer.echo(json.dumps(bench_sim(repeats=repeats, category=category, scene_name=scene)))
+
+
+@app.command()
+def collect(
+    kind: Annotated[str, typer.Argument(help="grasp or pregrasp")],
+    out: Annotated[Path, typer.Option(help="Dataset directory (created, or resumed).")],
+    trials: Annotated[int, typer.Option(help="Number of trials (indices start..start+N-1).")],
+    scenes: Annotated[str, typer.Option(help="Comma-separated training scenes.")] = "",
+    categories: Annotated[str, typer.Option(help="Comma-separated train categories.")] = "",
+    workers: Annotated[int, typer.Option(help="Processes (0 = all cores).")] = 0,
+    seed: Annotated[int, typer.Option(help="Base seed; trial i draws from (seed, i).")] = 0,
+    start: Annotated[int, typer.Option(help="First trial index (split work across machines).")] = 0,
+    points: Annotated[int, typer.Option(help="Points stored per observation.")] = 2048,
+    backend: Annotated[str, typer.Option(help="local (process pool) or ray.")] = "local",
+    address: Annotated[str, typer.Option(help="Ray cluster address (with --backend ray).")] = "",
+) -> None:
+    """Collect grasp or pre-grasp trials into sharded, resumable storage."""
+    from preafford.learning.collect import CollectConfig, collect as run
+
+    kw = {}
+    if scenes:
+        kw["scenes"] = tuple(s.strip() for s in scenes.split(",") if s.strip())
+    if categories:
+        kw["categories"] = tuple(c.strip() for c in categories.split(",") if c.strip())
+    try:
+        cfg = CollectConfig(kind=kind, seed=seed, n_points=points, **kw)
+        report = run(cfg, out, trials, start=start, workers=workers, backend=backend,
+                     address=address or None)
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(report.to_dict()))
+    if report.interrupted:
+        typer.echo("interrupted: completed shards are kept; rerun the same command to resume",
+                   err=True)
+        raise typer.Exit(130)
+
+
+@data_app.command("stats")
+def data_stats(dirs: Annotated[list[Path], typer.Argument(help="Dataset directories.")]) -> None:
+    """Counts per category, scene and outcome, and the success share (JSON)."""
+    from preafford.learning.dataset import DatasetError, stats
+
+    try:
+        typer.echo(json.dumps(stats(dirs), indent=2))
+    except DatasetError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+
+
+@data_app.command("merge")
+def data_merge(
+    sources: Annotated[list[Path], typer.Argument(help="Dataset directories to merge.")],
+    out: Annotated[Path, typer.Option(help="Destination dataset directory.")],
+) -> None:
+    """Merge datasets collected with the same configuration (e.g. on several machines)."""
+    from preafford.learning.dataset import DatasetError, merge
+
+    try:
+        n = merge(sources, out)
+    except DatasetError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps({"copied_shards": n, "out": str(out)}))
+
+
+@bench_app.command("collect")
+def bench_collect_cmd(
+    trials: Annotated[int, typer.Option(help="Trials of each kind.")] = 40,
+) -> None:
+    """Labelled interactions per core-hour, end to end (observation and storage included)."""
+    from preafford.bench import bench_collect
+
+    typer.echo(json.dumps(bench_collect(trials)))
 
 
 def main() -> None:

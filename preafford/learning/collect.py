@@ -1,0 +1,472 @@
+"""Data collection: grasp and pre-grasp trials (paper section III-F) on a process pool or Ray.
+
+A trial is a pure function of ``(CollectConfig, index)``: its random generator is seeded
+by ``(seed, kind, index)`` and every simulation builds a fresh world, so a trial gives the
+same record in any process, on any machine, in any order. That makes collection resumable
+(trial indices already on disk are skipped), mergeable and trivially parallel.
+
+Grasp trials (for the grasp module)
+    Train categories (hard and easy) in the four single-feature scenes. The object is
+    placed near a feature (or anywhere) and, in ``pushed_share`` of the trials, first
+    pushed towards the feature by a random amount so that the states include overhanging,
+    tilted and raised poses as well as ungraspable rest poses ("sometimes on environmental
+    features"). The contact is a random visible object point of the observation; the
+    orientation comes from the hemisphere above the point's tangent plane, or, in
+    ``axis_share`` of the trials, from a grasp aligned with the object's own axes (the
+    grasps that overhanging flat objects afford), perturbed. Hemisphere grasps alone
+    succeed too rarely to give the paper's 1:3 success share at this scale.
+
+Pre-grasp trials (for the pre-grasp module)
+    Hard-to-grasp train categories placed at a random distance from a feature; a push at
+    a random visible object point with a normally distributed length, its direction preset
+    towards the nearest feature (Gaussian spread) in ``feature_share`` (paper: 30 %) of the
+    trials. The observation before and after, the action and the outcome fields the
+    paper's penalties need are stored; the grasp module labels them later (relay).
+
+``multi`` and the unseen test categories are never collected (checked on creation).
+"""
+
+from __future__ import annotations
+
+import math
+import traceback
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
+from preafford.sim import grasp, observe, place, push
+from preafford.sim.camera import CameraConfig, Observation, network_frame
+from preafford.sim.sampling import axis_grasps, sample_grasp, sample_push
+from preafford.sim.state import Grasp, ObjectState, Push
+
+Kind = Literal["grasp", "pregrasp"]
+KINDS: tuple[str, ...] = ("grasp", "pregrasp")
+_KIND_SALT = {"grasp": 0x6A5, "pregrasp": 0x9E1}
+
+#: Stored observation resolution (points); the networks train on these.
+DEFAULT_POINTS = 2048
+#: Orientation noise (rad) added to axis-aligned grasps.
+AXIS_GRASP_NOISE = math.radians(12.0)
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to collect. Two runs with equal configs produce identical trials."""
+
+    #: "grasp" (grasp module data) or "pregrasp" (push data for the pre-grasp module).
+    kind: str = "grasp"
+    #: Scenes to draw from; only the four single-feature training scenes are allowed.
+    scenes: tuple[str, ...] = TRAIN_SCENES
+    #: Categories to draw from; default: hard + easy train (grasp), hard train (pregrasp).
+    categories: tuple[str, ...] = ()
+    #: Shape seeds 0..shapes_per_category-1 are the training shapes of every category;
+    #: seeds from there on are held out for validation.
+    shapes_per_category: int = 10
+    #: Scene variations drawn per trial: scene seed in [0, scene_variants).
+    scene_variants: int = 50
+    #: Points stored per observation.
+    n_points: int = DEFAULT_POINTS
+    #: Trials per shard (the unit written to disk atomically).
+    shard_size: int = 128
+    #: Base seed: trial i draws from (seed, kind, i).
+    seed: int = 0
+    #: Grasp trials: share placed near a feature (the rest anywhere on the free table).
+    near_feature_share: float = 0.8
+    #: Grasp trials: share whose object is first pushed towards the nearest feature.
+    pushed_share: float = 0.6
+    #: Grasp trials: share of axis-aligned grasps (the rest from the hemisphere).
+    axis_share: float = 0.5
+    #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
+    feature_share: float = 0.3
+    #: Pre-grasp placement: distance range (m) of the object from the feature.
+    feature_distance: tuple[float, float] = (0.0, 0.25)
+    #: The success share training aims for; reported by `data stats` and used to
+    #: reweight classes at training time (paper: 10k successes to 30k failures).
+    target_success_share: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"CollectConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        bad = [s for s in self.scenes if s not in TRAIN_SCENES]
+        if bad or not self.scenes:
+            raise ValueError(
+                f"CollectConfig.scenes must be a non-empty subset of {TRAIN_SCENES}; {bad} are "
+                "not training scenes (multi is only for evaluation)"
+            )
+        if not self.categories:
+            default = SPLITS["hard"]["train"] + (SPLITS["easy"]["train"] if self.kind == "grasp"
+                                                 else [])
+            object.__setattr__(self, "categories", tuple(default))
+        train = set(SPLITS["hard"]["train"]) | set(SPLITS["easy"]["train"])
+        held = [c for c in self.categories if c not in train]
+        if held:
+            raise ValueError(
+                f"CollectConfig.categories {held} are not training categories; the unseen test "
+                "categories are never collected"
+            )
+        object.__setattr__(self, "scenes", tuple(self.scenes))
+        object.__setattr__(self, "categories", tuple(self.categories))
+        for name in ("near_feature_share", "pushed_share", "axis_share", "feature_share",
+                     "target_success_share"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"CollectConfig.{name} must be in [0, 1], got {v}")
+        for name in ("shapes_per_category", "scene_variants", "n_points", "shard_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"CollectConfig.{name} must be >= 1")
+        lo, hi = self.feature_distance
+        if not 0.0 <= lo <= hi:
+            raise ValueError("CollectConfig.feature_distance must satisfy 0 <= lo <= hi")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CollectConfig:
+        d = dict(d)
+        for k in ("scenes", "categories", "feature_distance"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+@lru_cache(maxsize=512)
+def cached_object(category: str, seed: int) -> ObjectSpec:
+    """Procedural objects are deterministic; generating one costs up to ~0.3 s."""
+    return make_object(category, seed)
+
+
+@lru_cache(maxsize=512)
+def cached_scene(name: str, seed: int) -> SceneSpec:
+    return make_scene(name, seed)
+
+
+@dataclass
+class Trial:
+    """One record. Arrays are per-observation; scalars go to the metadata columns."""
+
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+
+def trial_rng(cfg: CollectConfig, index: int) -> np.random.Generator:
+    return np.random.default_rng([int(cfg.seed), _KIND_SALT[cfg.kind], int(index)])
+
+
+def _obs_arrays(obs: Observation, prefix: str) -> dict[str, np.ndarray]:
+    """Points in the network frame (float16 is < 0.25 mm at the crop radius) + normals."""
+    origin = network_frame(obs)
+    return {
+        f"{prefix}points": (obs.points - origin).astype(np.float16),
+        f"{prefix}normals": obs.normals.astype(np.float16),
+        f"{prefix}is_object": obs.is_object.astype(bool),
+        f"{prefix}origin": np.asarray(origin, np.float64),
+    }
+
+
+def _camera(cfg: CollectConfig) -> CameraConfig:
+    return CameraConfig(n_points=cfg.n_points)
+
+
+def _feature_push(scene: SceneSpec, obj: ObjectSpec, state: ObjectState,
+                  rng: np.random.Generator) -> Push:
+    """A push through the object's centre towards the nearest feature, carrying the
+    object a random share of its length past the feature's entry line."""
+    feature, _, direction = scene.nearest_feature(state.position)
+    rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
+    verts = rot.apply(obj.vertices) + np.asarray(state.position)
+    ang = rng.normal(0.0, math.radians(10.0))
+    c, s = math.cos(ang), math.sin(ang)
+    u = np.array([c * direction[0] - s * direction[1], s * direction[0] + c * direction[1]])
+    along = (verts[:, :2] - np.asarray(feature.entry[:2])) @ u
+    length = -float(along.max()) + rng.uniform(-0.1, 0.8) * float(obj.extents.max())
+    length = float(np.clip(length, 0.02, 0.45))
+    top = np.asarray(state.position) + np.array([0.0, 0.0, obj.extents[2] / 2])
+    return Push(tuple(map(float, top)), tuple(map(float, u * length)))
+
+
+def _draw_setup(cfg: CollectConfig, rng: np.random.Generator):
+    scene_name = str(rng.choice(cfg.scenes))
+    category = str(rng.choice(cfg.categories))
+    shape = int(rng.integers(0, cfg.shapes_per_category))
+    scene_seed = int(rng.integers(0, cfg.scene_variants))
+    scene = cached_scene(scene_name, scene_seed)
+    obj = cached_object(category, shape)
+    meta = {"scene": scene_name, "scene_seed": scene_seed, "category": category,
+            "shape": shape, "hard": bool(obj.hard)}
+    return scene, obj, meta
+
+
+def _axis_grasp_at(obj: ObjectSpec, state: ObjectState, obs: Observation,
+                   rng: np.random.Generator) -> tuple[int, Grasp]:
+    """An axis-aligned grasp moved to the nearest visible object point, perturbed."""
+    candidates = axis_grasps(obj, state)
+    g = candidates[int(rng.integers(0, len(candidates)))]
+    obj_idx = np.flatnonzero(obs.is_object)
+    d = np.linalg.norm(obs.points[obj_idx] - np.asarray(g.contact), axis=1)
+    idx = int(obj_idx[int(np.argmin(d))])
+    noise = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(3), size=3))
+    rot = noise * Rotation.from_euler("xyz", g.euler)
+    return idx, Grasp(tuple(map(float, obs.points[idx])), tuple(map(float, rot.as_euler("xyz"))))
+
+
+def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
+    rng = trial_rng(cfg, index)
+    scene, obj, meta = _draw_setup(cfg, rng)
+    near = None
+    if rng.uniform() < cfg.near_feature_share:
+        near = str(rng.choice([f.name for f in scene.features]))
+    state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=near)
+    pushed = False
+    if rng.uniform() < cfg.pushed_share:
+        pushed_state, out = push(scene, obj, state, _feature_push(scene, obj, state, rng))
+        if out.safe:
+            state, pushed = pushed_state, True
+    obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
+    sampler = "axis" if rng.uniform() < cfg.axis_share else "hemisphere"
+    if sampler == "axis":
+        idx, action = _axis_grasp_at(obj, state, obs, rng)
+    else:
+        obj_idx = np.flatnonzero(obs.is_object)
+        idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+        action = sample_grasp(obs.points[idx], obs.normals[idx], rng)
+    out = grasp(scene, obj, state, action)
+    arrays = _obs_arrays(obs, "")
+    arrays["state"] = np.asarray([*state.position, *state.quat], np.float64)
+    meta.update(
+        near=near or "", pushed=pushed, sampler=sampler, contact_index=idx,
+        contact=list(action.contact), euler=list(action.euler), success=bool(out.success),
+        lift=out.lift, rotation=out.rotation, slip=out.slip,
+        start_in_collision=out.flags.start_in_collision, blew_up=out.flags.blew_up,
+        approach_blocked=out.approach_blocked,
+    )
+    return Trial(arrays, meta)
+
+
+def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
+    rng = trial_rng(cfg, index)
+    scene, obj, meta = _draw_setup(cfg, rng)
+    feature = scene.features[int(rng.integers(0, len(scene.features)))]
+    state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=feature.name,
+                  distance=cfg.feature_distance)
+    cam = _camera(cfg)
+    obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=cam)
+    obj_idx = np.flatnonzero(obs.is_object)
+    idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+    preset = bool(rng.uniform() < cfg.feature_share)
+    toward = scene.nearest_feature(obs.points[idx])[2] if preset else None
+    action = sample_push(obs.points[idx], rng, toward=toward)
+    after, out = push(scene, obj, state, action)
+    arrays = _obs_arrays(obs, "before_")
+    after_seed = int(rng.integers(0, 2**31 - 1))
+    observed_after = False
+    if not (out.flags.fell_off or out.flags.blew_up):
+        try:
+            arrays.update(_obs_arrays(observe(scene, obj, after, seed=after_seed, config=cam),
+                                      "after_"))
+            observed_after = True
+        except ValueError:  # e.g. the object left the observed region
+            pass
+    if not observed_after:
+        arrays.update(_empty_obs("after_", cfg.n_points))
+    arrays["state_before"] = np.asarray([*state.position, *state.quat], np.float64)
+    arrays["state_after"] = np.asarray([*after.position, *after.quat], np.float64)
+    meta.update(
+        feature=feature.name, preset_direction=preset, contact_index=idx,
+        contact=list(action.contact), displacement=list(action.displacement),
+        contacted=out.contacted, moved=float(np.linalg.norm(out.object_displacement)),
+        rotation=out.rotation, gripper_object_displacement=out.gripper_object_displacement,
+        fell_off=out.flags.fell_off, gripper_collision=out.flags.gripper_collision,
+        start_in_collision=out.flags.start_in_collision, blew_up=out.flags.blew_up,
+        safe=out.safe, observed_after=observed_after,
+    )
+    return Trial(arrays, meta)
+
+
+def _empty_obs(prefix: str, n: int) -> dict[str, np.ndarray]:
+    return {
+        f"{prefix}points": np.zeros((n, 3), np.float16),
+        f"{prefix}normals": np.zeros((n, 3), np.float16),
+        f"{prefix}is_object": np.zeros(n, bool),
+        f"{prefix}origin": np.zeros(3, np.float64),
+    }
+
+
+def run_trial(cfg: CollectConfig, index: int) -> Trial:
+    """Run trial ``index``; an exception becomes an invalid trial carrying the error."""
+    fn = grasp_trial if cfg.kind == "grasp" else pregrasp_trial
+    try:
+        t = fn(cfg, index)
+        t.meta.update(index=int(index), valid=True, error="")
+        return t
+    except Exception as exc:  # noqa: BLE001 - recorded, never fatal to the run
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return Trial({}, {"index": int(index), "valid": False, "error": tb, "success": False})
+
+
+# ---------------------------------------------------------------------------- running
+
+
+@dataclass
+class CollectReport:
+    requested: int
+    already_done: int
+    collected: int
+    invalid: int
+    successes: int
+    seconds: float
+    interrupted: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _outcome(trial: Trial, kind: str) -> bool:
+    return bool(trial.meta.get("success" if kind == "grasp" else "safe"))
+
+
+def _local_results(cfg: CollectConfig, indices: list[int], workers: int):
+    """Yield trials as they finish on a local process pool; a crashed worker's trials are
+    retried once in a fresh pool, then recorded as invalid."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    if workers <= 1:
+        for i in indices:
+            yield run_trial(cfg, i)
+        return
+    ctx = mp.get_context("spawn")  # no inherited PhysX/Embree state in the workers
+    pending = list(reversed(indices))
+    crashed: dict[int, int] = {}
+    max_in_flight = workers * 4
+    while pending:
+        with ProcessPoolExecutor(workers, mp_context=ctx) as ex:
+            futures = {}
+            broken = False
+            while (pending or futures) and not broken:
+                while pending and len(futures) < max_in_flight:
+                    i = pending.pop()
+                    futures[ex.submit(run_trial, cfg, i)] = i
+                done, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    i = futures.pop(fut)
+                    try:
+                        yield fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        crashed[i] = crashed.get(i, 0) + 1
+                        if crashed[i] >= 2:
+                            yield Trial({}, {"index": i, "valid": False, "success": False,
+                                             "error": "worker process crashed (twice)"})
+                        else:
+                            pending.append(i)
+            if broken:  # requeue everything still in flight
+                for fut, i in futures.items():
+                    crashed[i] = crashed.get(i, 0) + 1
+                    if crashed[i] >= 2:
+                        yield Trial({}, {"index": i, "valid": False, "success": False,
+                                         "error": "worker process crashed (twice)"})
+                    else:
+                        pending.append(i)
+                ex.shutdown(cancel_futures=True)
+
+
+def _ray_results(cfg: CollectConfig, indices: list[int], address: str | None, workers: int):
+    """Yield trials computed as Ray tasks (same trial function as the local pool)."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("the ray backend needs `pip install -e .[cluster]`") from exc
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else workers,
+                 include_dashboard=False, log_to_driver=False)
+        started = True
+    remote = ray.remote(num_cpus=1, max_retries=1)(run_trial)
+    try:
+        refs = {remote.remote(cfg, i): i for i in indices[: workers * 8]}
+        queue = list(reversed(indices[workers * 8:]))
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                i = refs.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - worker died or the task failed
+                    yield Trial({}, {"index": i, "valid": False, "success": False,
+                                     "error": f"ray task failed: {type(exc).__name__}"})
+                if queue:
+                    j = queue.pop()
+                    refs[remote.remote(cfg, j)] = j
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def collect(cfg: CollectConfig, out: Path, trials: int, *, start: int = 0, workers: int = 0,
+            backend: str = "local", address: str | None = None, progress: bool = True) -> CollectReport:
+    """Collect trials ``start .. start + trials - 1`` into ``out`` (resumable)."""
+    import os
+    import time
+
+    from tqdm import tqdm
+
+    from preafford.learning.dataset import contiguous_chunks, init_dataset, missing_indices, write_shard
+
+    if trials < 1 or start < 0:
+        raise ValueError("--trials must be >= 1 and --start >= 0")
+    workers = workers or os.cpu_count() or 1
+    out = Path(out)
+    init_dataset(out, cfg.kind, cfg.to_dict())
+    wanted = list(range(start, start + trials))
+    todo = missing_indices(out, wanted)
+    # Shards are aligned to multiples of shard_size so reruns fill the same slots.
+    chunks = []
+    for chunk in contiguous_chunks(todo, cfg.shard_size):
+        cur: list[int] = []
+        for i in chunk:
+            if cur and i // cfg.shard_size != cur[-1] // cfg.shard_size:
+                chunks.append(cur)
+                cur = []
+            cur.append(i)
+        chunks.append(cur)
+    chunk_of = {i: k for k, c in enumerate(chunks) for i in c}
+    buffers: dict[int, dict[int, Trial]] = {}
+    report = CollectReport(trials, trials - len(todo), 0, 0, 0, 0.0)
+    t0 = time.perf_counter()
+    if backend == "local":
+        results = _local_results(cfg, todo, workers)
+    elif backend == "ray":
+        results = _ray_results(cfg, todo, address, workers)
+    else:
+        raise ValueError(f"unknown backend {backend!r}: use local or ray")
+    bar = tqdm(total=len(todo), disable=not progress, unit="trial", desc=f"collect {cfg.kind}")
+    try:
+        for trial in results:
+            k = chunk_of[trial.meta["index"]]
+            buffers.setdefault(k, {})[trial.meta["index"]] = trial
+            report.collected += 1
+            report.invalid += int(not trial.meta.get("valid", False))
+            report.successes += int(_outcome(trial, cfg.kind))
+            if len(buffers[k]) == len(chunks[k]):
+                write_shard(out, cfg.kind, [buffers[k][i] for i in chunks[k]])
+                del buffers[k]
+            bar.update(1)
+            label = "success" if cfg.kind == "grasp" else "safe"
+            bar.set_postfix({f"{label}": f"{report.successes / report.collected:.2f}",
+                             "invalid": report.invalid}, refresh=False)
+    except KeyboardInterrupt:
+        report.interrupted = True
+    finally:
+        bar.close()
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()
+    report.seconds = time.perf_counter() - t0
+    return report
