@@ -153,6 +153,10 @@ class GraspConfig:
     pregrasp_distance: float = 0.08
     #: Approach speed (m/s).
     approach_speed: float = 0.15
+    #: Once the grasp origin reaches the contact point (a surface point), the gripper goes
+    #: on this far along the approach (m), unless the contact guard stops it first, so the
+    #: pads close around the material behind the surface rather than on its skin.
+    dive: float = 0.03
     #: Time to close the fingers (s).
     close_time: float = 0.4
     #: Lift height dz (m) and lift speed (m/s).
@@ -176,7 +180,7 @@ class GraspConfig:
     start_penetration: float = 0.002
 
     def __post_init__(self) -> None:
-        _positive(self, "pregrasp_distance", "approach_speed", "close_time", "lift_height",
+        _positive(self, "pregrasp_distance", "approach_speed", "dive", "close_time", "lift_height",
                   "lift_speed", "hold_time", "theta_v", "theta_r", "max_slip",
                   "approach_force_guard", "max_contact_distance", "start_penetration")
         if self.theta_v >= self.lift_height:

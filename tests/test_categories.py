@@ -123,14 +123,6 @@ def _pinchable_pieces(spec: ObjectSpec) -> list[tuple[float, float]]:
     return bad
 
 
-def _section_width(parts: list[np.ndarray], z: float, direction: np.ndarray) -> float:
-    pts = np.vstack([_slice_points(p, z) for p in parts])
-    if len(pts) == 0:
-        return 0.0
-    d = pts @ direction
-    return float(d.max() - d.min())
-
-
 def _narrowest_band_width(spec: ObjectSpec) -> float:
     """Smallest (over closing directions) of the widest section in the graspable band."""
     parts = _parts_on_table(spec)
@@ -138,14 +130,15 @@ def _narrowest_band_width(spec: ObjectSpec) -> float:
     start, band = EASY_BAND
     end = min(start + band, height - 0.003)
     assert end - start >= 0.01, f"{spec.name}: only {end - start:.3f} m to pinch above 15 mm"
-    levels = np.linspace(start, end, 7)
-    best = math.inf
-    for ang in np.radians(np.arange(0.0, 180.0, 3.0)):
-        d = np.array([math.cos(ang), math.sin(ang)])
-        widths = [_section_width(parts, z, d) for z in levels]
-        assert min(widths) > 0.0, f"{spec.name}: no material at some level of the band"
-        best = min(best, max(widths))
-    return best
+    angles = np.radians(np.arange(0.0, 180.0, 2.0))
+    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
+    widths = []
+    for z in np.linspace(start, end, 7):
+        pts = np.vstack([_slice_points(p, z) for p in parts])
+        assert len(pts) >= 3, f"{spec.name}: no material at {z:.3f} m"
+        d = pts @ dirs.T
+        widths.append(d.max(axis=0) - d.min(axis=0))
+    return float(np.max(widths, axis=0).min())
 
 
 def _support_margin(spec: ObjectSpec) -> float:

@@ -75,6 +75,8 @@ T = TypeVar("T")
 FUSE = 0.0005
 #: Thickest a flat hard object may be (m): finger pads start 12 mm above the fingertip.
 FLAT_MAX_HEIGHT = 0.0105
+#: How far a cap's panel seams stand proud of the crown (m).
+SEAM_RISE = 0.0012
 #: Widest cross-section (m) an easy object offers the 0.080 m gripper opening.
 EASY_MAX_WIDTH = 0.072
 #: Largest radius (m) of a round easy object's graspable part (slightly under half the width).
@@ -323,6 +325,20 @@ def _hat(rng: np.random.Generator) -> Parts:
             ring = _ellipse(rx * s, ry * s * (1.0 - narrow * f), 24, (cx, 0.0))
             pts.extend(np.column_stack([ring, np.full(len(ring), z)]))
     parts = [_hull(pts)]
+    seams = _pick(rng, (0, 5, 6))  # plain, five- or six-panel crown
+    for k in range(seams):
+        phi = (2 * np.pi * k / seams) + (0.0 if seams == 6 else np.pi / 5)
+        ribbon = []
+        for f in _CROWN_LEVELS[1:-1]:
+            s = (1.0 - f**n) ** (1.0 / n)
+            c = np.array([-lean * f**2, 0.0])
+            axes = np.array([rx * s, ry * s * (1.0 - narrow * f)])
+            for dphi in (-0.012, 0.012):
+                p = c + axes * [math.cos(phi + dphi), math.sin(phi + dphi)]
+                out = (p - c) / np.linalg.norm(p - c)
+                for o in (SEAM_RISE, -0.003):
+                    ribbon.append([*(p + o * out), f * h])
+        parts.append(_hull(ribbon))
 
     style = _pick(rng, ("flat", "curved", "square"))
     reach = _u(rng, 0.055, 0.08)
@@ -419,7 +435,7 @@ _BLADE_ROOT_BACK = 0.012
 
 def _scissors(rng: np.random.Generator) -> Parts:
     """Closed or slightly open scissors: two stacked blades, two finger loops, a pivot screw."""
-    blade_len = _u(rng, 0.06, 0.12)
+    blade_len = _u(rng, 0.05, 0.13)
     root_w = _u(rng, 0.012, 0.02)
     tip_w = _pick(rng, (0.0012, _u(rng, 0.004, 0.008)))  # pointed or blunt
     bt = _u(rng, 0.0015, 0.0025)  # blade thickness
@@ -443,12 +459,15 @@ def _scissors(rng: np.random.Generator) -> Parts:
         lever.append(_prism(blade, z_blade, z_blade + bt))
         ao, bo = ai + rw, bi + rw
         cx, cy = -shank - _BLADE_ROOT_BACK - ao, side * (bo + 0.001)
-        lever += _arc_band((cx, cy), (ai + rw / 2, bi + rw / 2), rw, (0.0, ht), (0.0, 2 * np.pi), 9, "xy")
+        segments = (10 if plastic else 8) + (2 if ai > 0.015 else 0)
+        lever += _arc_band((cx, cy), (ai + rw / 2, bi + rw / 2), rw, (0.0, ht), (0.0, 2 * np.pi), segments, "xy")
         lever.append(_rod((-0.004, side * 0.002), (cx + ai + rw * 0.5, cy), root_w * 0.35, rw * 0.75, 0.0, max(ht, 2 * bt), 0.0))
         if style != "classic" and side == -1 and _coin(rng, 0.6):  # finger rest spur
             spur_x = cx - ao * 0.4
             lever.append(_rod((spur_x, cy + side * (bo - rw)), (spur_x + 0.01, cy + side * (bo + 0.011)), rw * 0.5, rw * 0.35, 0.0, ht * 0.8))
         parts += _rotate_z(lever, -side * opening / 2)
+    if plastic and _coin(rng, 0.5):  # moulded bolster around the pivot
+        parts.append(_prism(_ellipse(_u(rng, 0.012, 0.02), root_w * 0.6, 12, (-0.006, 0.0)), 0.0, min(ht, 2 * bt + 0.002)))
     pivot_top = min(FLAT_MAX_HEIGHT, max(ht, 2 * bt) + _u(rng, 0.0008, 0.0015))
     parts.append(_frustum(_u(rng, 0.003, 0.0055), _u(rng, 0.003, 0.0055), 0.0, pivot_top, SMALL_ROUND))
     return parts
@@ -600,6 +619,19 @@ def _slate(
     elif kind == "strip":  # a bar across the width, as on some phones
         bar = _rounded_rect(s * 0.7, width - 2 * m, s * 0.3, 5, (cx, 0.0))
         parts.append(_prism(bar, top - FUSE, top + hb))
+    case = _pick(rng, ("none", "none", "bumpers", "lip"))
+    if case == "bumpers":  # rugged corner bumpers, flush with the back
+        br = min(corner, 0.006) + 0.0015
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                c = (sx * (length / 2 - br + 0.0015), sy * (width / 2 - br + 0.0015))
+                parts.append(_frustum(br, br, 0.0, top, SMALL_ROUND, c))
+    elif case == "lip":  # a case rim standing 0.6 mm proud of the screen side
+        lw = 0.0025
+        for sy in (-1, 1):
+            parts.append(_box((length - 2 * corner, lw, z0 + body_t * 0.5), (0.0, sy * (width / 2 - lw / 2), (z0 + body_t * 0.5) / 2)))
+        for sx in (-1, 1):
+            parts.append(_box((lw, width - 2 * corner, z0 + body_t * 0.5), (sx * (length / 2 - lw / 2), 0.0, (z0 + body_t * 0.5) / 2)))
     if _coin(rng, 0.6):  # side buttons, flush with the thickness
         bl = _u(rng, 0.008, 0.03)
         for k in range(int(rng.integers(1, 3))):
@@ -819,8 +851,10 @@ def _mug(rng: np.random.Generator) -> Parts:
             parts.append(_box((reach + hw / 2 + 0.003, ty, hw), (xa + (reach + hw / 2 - 0.003) / 2 + 0.003, 0.0, z)))
         parts.append(_box((hw, ty, span + hw), (xo, 0.0, zc)))
     else:
-        p = {"round": 2.0, "d": 3.5, "ear": 2.0}[handle]
-        parts += _arc_band((xa, zc), (reach, span / 2), hw, (-ty / 2, ty / 2), (-np.pi / 2, np.pi / 2), 7, "xz", p)
+        p, segments = {"round": (2.0, 7), "d": (3.5, 6), "ear": (2.0, 5)}[handle]
+        parts += _arc_band((xa, zc), (reach, span / 2), hw, (-ty / 2, ty / 2), (-np.pi / 2, np.pi / 2), segments, "xz", p)
+    if _coin(rng, 0.35):  # thumb rest on top of the handle
+        parts.append(_box((0.012, ty * 0.9, 0.004), (xa + 0.008, 0.0, zc + span / 2 + hw / 2 + 0.0015)))
     return parts
 
 
@@ -867,13 +901,14 @@ def _bottle(rng: np.random.Generator) -> Parts:
 
 def _can(rng: np.random.Generator) -> Parts:
     """Drink or food can: tapered foot and neck with rim, or seamed food can with ribs; pull tab."""
-    kind = _pick(rng, ("soda", "slim", "tall", "food", "stubby"))
+    kind = _pick(rng, ("soda", "slim", "tall", "food", "stubby", "bottlecan"))
     r, h = {
         "soda": (_u(rng, 0.031, 0.034), _u(rng, 0.105, 0.125)),
         "slim": (_u(rng, 0.026, 0.029), _u(rng, 0.13, 0.16)),
         "tall": (_u(rng, 0.031, 0.034), _u(rng, 0.145, 0.17)),
         "food": (_u(rng, 0.03, 0.034), _u(rng, 0.07, 0.115)),
         "stubby": (_u(rng, 0.027, 0.031), _u(rng, 0.075, 0.095)),
+        "bottlecan": (_u(rng, 0.029, 0.033), _u(rng, 0.14, 0.17)),
     }[kind]
     if kind == "food":
         seam = 0.001
@@ -887,8 +922,18 @@ def _can(rng: np.random.Generator) -> Parts:
         return parts
     foot, neck = _u(rng, 0.005, 0.013), _u(rng, 0.007, 0.016)
     rn = r * _u(rng, 0.8, 0.9)
+    if kind == "bottlecan":  # aluminium bottle: long shoulder, threaded neck, screw cap
+        zs = h * _u(rng, 0.6, 0.72)
+        rn, cap_h = _u(rng, 0.012, 0.015), _u(rng, 0.012, 0.018)
+        profile = [(0.0, r * 0.8), (foot, r), (zs, r), (h - cap_h - 0.012, rn), (h - cap_h, rn)]
+        parts = _revolve(profile, _circle())
+        parts.append(_frustum(rn + 0.0015, rn + 0.0015, h - cap_h, h, 20))
+        return parts
     profile = [(0.0, r * _u(rng, 0.72, 0.85)), (foot, r), (h - neck, r), (h - 0.0025, rn), (h - 0.0025, rn * 1.03), (h, rn * 1.03)]
     parts = _revolve(profile, _circle())
+    for k in range(int(rng.integers(0, 3))):  # embossed beads round the body
+        z = foot + (h - neck - foot) * _u(rng, 0.1, 0.9)
+        parts.append(_frustum(r + 0.0005, r + 0.0005, z - 0.0015, z + 0.0015))
     if _coin(rng, 0.6):  # pull tab
         parts.append(_box((0.019, 0.012, 0.0012), (rn * 0.35, 0.0, h - 0.0015)))
     return parts
@@ -899,11 +944,23 @@ def _box_carton(rng: np.random.Generator) -> Parts:
     a = _u(rng, 0.04, 0.068)  # the narrow side: what the gripper closes on
     b = _u(rng, max(0.08, 1.15 * a), 0.14)
     h = _u(rng, 0.08, min(0.2, 3.5 * a))
-    style = _pick(rng, ("plain", "rounded", "gable", "lidded", "bevel"))
+    style = _pick(rng, ("plain", "rounded", "gable", "lidded", "bevel", "handle", "flap"))
     if style == "plain":
         return [_box((b, a, h), (0.0, 0.0, h / 2))]
     if style == "rounded":
         return [_prism(_rounded_rect(b, a, _u(rng, 0.004, 0.012), 4), 0.0, h)]
+    if style == "handle":  # carry handle: two uprights and a grip bar over the top
+        hh, hw = _u(rng, 0.015, 0.03), _u(rng, 0.035, min(0.07, b - 0.01))
+        zb = h - hh
+        return [
+            _box((b, a, zb), (0.0, 0.0, zb / 2)),
+            _box((0.006, 0.004, hh + FUSE), (-hw / 2, 0.0, zb + hh / 2)),
+            _box((0.006, 0.004, hh + FUSE), (hw / 2, 0.0, zb + hh / 2)),
+            _box((hw + 0.006, 0.004, 0.008), (0.0, 0.0, h - 0.004)),
+        ]
+    if style == "flap":  # tuck-end top: the flap's tongue stands up at the back edge
+        ft = _u(rng, 0.008, 0.018)
+        return [_box((b, a, h - ft), (0.0, 0.0, (h - ft) / 2)), _box((b * _u(rng, 0.6, 0.9), 0.002, ft + FUSE), (0.0, a / 2 - 0.001, h - ft / 2))]
     if style == "gable":
         fin = _u(rng, 0.007, 0.012)
         roof = _u(rng, 0.02, 0.035)
@@ -949,10 +1006,17 @@ def _jar(rng: np.random.Generator) -> Parts:
         prof = [(0.0, r * 0.95), (0.004, r), (zl, r)]
         lid_r = (r * (0.87 if style == "hex" else 1.0)) + (0.0 if style == "hex" else lid_gap)
     parts = _revolve(prof, unit)
-    lid = _pick(rng, ("flat", "domed", "knob"))
+    lid = _pick(rng, ("flat", "domed", "knob", "dipper", "clamp"))
     parts.append(_frustum(lid_r, lid_r, zl, h - (0.004 if lid != "flat" else 0.0), _pick(rng, (ROUND, 24, 36))))
     if lid == "domed":
         parts.append(_frustum(lid_r * 0.97, lid_r * 0.75, h - 0.004 - FUSE, h))
+    elif lid == "dipper":  # honey dipper through the lid
+        sr = _u(rng, 0.003, 0.005)
+        parts.append(_frustum(sr, sr, h - FUSE, h + _u(rng, 0.02, 0.04), 12))
+        parts.append(_frustum(sr * 2.2, sr * 2.2, h - FUSE, h + 0.003, 12, (0.0, 0.0)))
+    elif lid == "clamp":  # clip-top: wire clamp down the side and a hinge at the back
+        parts.append(_box((0.004, 0.01, lid_h + 0.012), (lid_r - 0.002, 0.0, zl - 0.006 + (lid_h + 0.012) / 2 - 0.006)))
+        parts.append(_box((0.005, 0.014, 0.006), (-lid_r + 0.0025, 0.0, zl)))
     elif lid == "knob":
         kr = _u(rng, 0.006, 0.01)
         parts.append(_frustum(lid_r * 0.95, kr, h - 0.004 - FUSE, h, SMALL_ROUND))
@@ -994,6 +1058,10 @@ def _cup(rng: np.random.Generator) -> Parts:
 
     if style in ("paper", "lidded"):  # rolled rim
         parts.append(_frustum(r_at(h) + 0.0015, r_at(h) + 0.0015, h - 0.003, h, ROUND))
+    if style in ("paper", "faceted") and _coin(rng, 0.5):  # ribbed grip rings
+        for k in range(int(rng.integers(2, 5))):
+            z = h * (0.3 + 0.12 * k)
+            parts.append(_frustum(r_at(z) + 0.001, r_at(z + 0.004) + 0.001, z, z + 0.004, ROUND))
     if style == "sleeve":
         za, zb = h * _u(rng, 0.25, 0.4), h * _u(rng, 0.65, 0.8)
         g = 0.0018
@@ -1004,7 +1072,10 @@ def _cup(rng: np.random.Generator) -> Parts:
         parts.append(_frustum(lt, lt, h - 0.002, h + lh))
         dome = _u(rng, 0.004, 0.012)
         parts.append(_frustum(lt * 0.92, lt * _u(rng, 0.5, 0.75), h + lh - FUSE, h + lh + dome))
-        parts.append(_box((0.012, 0.008, 0.005), (lt * 0.6, 0.0, h + lh + 0.002)))
+        if _coin(rng, 0.5):  # a straw standing out of the lid
+            parts.append(_frustum(0.003, 0.003, h, h + lh + dome + _u(rng, 0.03, 0.06), 10, (lt * 0.3, 0.0)))
+        else:  # sip opening bump
+            parts.append(_box((0.012, 0.008, 0.005), (lt * 0.6, 0.0, h + lh + 0.002)))
     return parts
 
 
@@ -1079,6 +1150,15 @@ def _flashlight(rng: np.random.Generator) -> Parts:
     if _coin(rng, 0.5):  # pocket clip on top
         cl = _u(rng, 0.03, 0.05)
         parts.append(_box((cl, 0.008, 0.003), (tl + cl / 2, 0.0, rb + 0.0008)))
+    if head != "straight" and _coin(rng, 0.5):  # crenellated strike bezel
+        k = int(rng.integers(4, 7))
+        for i in range(k):
+            a = 2 * np.pi * i / k
+            parts.append(_box((0.004, 0.005, 0.004), (length + 0.0015, (rh - 0.002) * math.cos(a), (rh - 0.002) * math.sin(a))))
+    elif _coin(rng, 0.5):  # hexagonal anti-roll collar behind the head
+        hx = length - hl - 0.006
+        ring = _ellipse(rb + 0.004, rb + 0.004, 6)
+        parts.append(_hull(np.vstack([np.column_stack([np.full(6, hx), ring]), np.column_stack([np.full(6, hx + 0.008), ring])])))
     switch = _pick(rng, ("tail", "side", "none"))
     if switch == "tail":
         parts.append(_cylinder(rb * 0.45, 0.004, (-0.0015, 0.0, 0.0), "x", SMALL_ROUND))

@@ -40,6 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
 from preafford.sim import grasp, observe, place, push
+from preafford.sim.primitives import grasp_start_free
 from preafford.sim.camera import CameraConfig, Observation, network_frame
 from preafford.sim.sampling import axis_grasps, sample_grasp, sample_push
 from preafford.sim.state import Grasp, ObjectState, Push
@@ -50,8 +51,10 @@ _KIND_SALT = {"grasp": 0x6A5, "pregrasp": 0x9E1}
 
 #: Stored observation resolution (points); the networks train on these.
 DEFAULT_POINTS = 2048
-#: Orientation noise (rad) added to axis-aligned grasps.
+#: Orientation noise (rad) added to axis-aligned and vertical grasps.
 AXIS_GRASP_NOISE = math.radians(12.0)
+#: Vertical grasps pick points whose normal has at least this z component (facing up).
+VERTICAL_MIN_NORMAL_Z = 0.7
 
 
 @dataclass(frozen=True)
@@ -77,10 +80,17 @@ class CollectConfig:
     seed: int = 0
     #: Grasp trials: share placed near a feature (the rest anywhere on the free table).
     near_feature_share: float = 0.8
-    #: Grasp trials: share whose object is first pushed towards the nearest feature.
-    pushed_share: float = 0.6
-    #: Grasp trials: share of axis-aligned grasps (the rest from the hemisphere).
-    axis_share: float = 0.5
+    #: Grasp trials: share whose object is first pushed towards the nearest feature, for
+    #: hard objects (which need it to become graspable) and easy ones (which mostly topple).
+    pushed_share: float = 0.75
+    pushed_share_easy: float = 0.2
+    #: Grasp trials: share of the pushed ones placed with the object's long axis along the
+    #: push (the states in which flat objects become graspable); the rest have random yaw.
+    aligned_share: float = 0.5
+    #: Grasp trials: share of axis-aligned grasps (first collision-free of the object's
+    #: axis grasps), of near-vertical top-down grasps, the rest from the hemisphere.
+    axis_share: float = 0.4
+    vertical_share: float = 0.2
     #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
     feature_share: float = 0.3
     #: Pre-grasp placement: distance range (m) of the object from the feature.
@@ -111,7 +121,10 @@ class CollectConfig:
             )
         object.__setattr__(self, "scenes", tuple(self.scenes))
         object.__setattr__(self, "categories", tuple(self.categories))
-        for name in ("near_feature_share", "pushed_share", "axis_share", "feature_share",
+        if self.axis_share + self.vertical_share > 1.0:
+            raise ValueError("CollectConfig.axis_share + vertical_share must be <= 1")
+        for name in ("near_feature_share", "pushed_share", "pushed_share_easy", "aligned_share", "axis_share",
+                     "vertical_share", "feature_share",
                      "target_success_share"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -173,18 +186,31 @@ def _camera(cfg: CollectConfig) -> CameraConfig:
     return CameraConfig(n_points=cfg.n_points)
 
 
+#: Grasp trials: how far a preparatory push carries the object past a feature's entry
+#: line, as a share of the object's extent along the push (edge: overhang; slot: drop in).
+PAST_FEATURE = {"edge": (0.15, 0.55), "slot": (0.3, 0.9), "wall": (0.0, 0.2)}
+#: Slope: the trailing end stops this far (m) before the plank's foot.
+SLOPE_STOP = (0.003, 0.05)
+#: Heading noise (rad) of preparatory pushes and of feature-aligned placements.
+PREP_ANGLE_STD = math.radians(10.0)
+
+
 def _feature_push(scene: SceneSpec, obj: ObjectSpec, state: ObjectState,
                   rng: np.random.Generator) -> Push:
-    """A push through the object's centre towards the nearest feature, carrying the
-    object a random share of its length past the feature's entry line."""
+    """A push through the object's centre towards the nearest feature, carrying it onto
+    the feature by a random amount (see PAST_FEATURE and SLOPE_STOP)."""
     feature, _, direction = scene.nearest_feature(state.position)
     rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
     verts = rot.apply(obj.vertices) + np.asarray(state.position)
-    ang = rng.normal(0.0, math.radians(10.0))
+    ang = rng.normal(0.0, PREP_ANGLE_STD)
     c, s = math.cos(ang), math.sin(ang)
     u = np.array([c * direction[0] - s * direction[1], s * direction[0] + c * direction[1]])
     along = (verts[:, :2] - np.asarray(feature.entry[:2])) @ u
-    length = -float(along.max()) + rng.uniform(-0.1, 0.8) * float(obj.extents.max())
+    lead, trail = float(along.max()), float(along.min())
+    if feature.kind == "slope":
+        length = -trail - rng.uniform(*SLOPE_STOP)
+    else:
+        length = -lead + rng.uniform(*PAST_FEATURE[feature.kind]) * (lead - trail)
     length = float(np.clip(length, 0.02, 0.45))
     top = np.asarray(state.position) + np.array([0.0, 0.0, obj.extents[2] / 2])
     return Push(tuple(map(float, top)), tuple(map(float, u * length)))
@@ -202,16 +228,34 @@ def _draw_setup(cfg: CollectConfig, rng: np.random.Generator):
     return scene, obj, meta
 
 
-def _axis_grasp_at(obj: ObjectSpec, state: ObjectState, obs: Observation,
+def _axis_grasp_at(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, obs: Observation,
                    rng: np.random.Generator) -> tuple[int, Grasp]:
-    """An axis-aligned grasp moved to the nearest visible object point, perturbed."""
+    """An axis-aligned grasp moved to the nearest visible object point and perturbed; the
+    first of the shuffled candidates whose pre-grasp pose is collision-free."""
     candidates = axis_grasps(obj, state)
-    g = candidates[int(rng.integers(0, len(candidates)))]
     obj_idx = np.flatnonzero(obs.is_object)
-    d = np.linalg.norm(obs.points[obj_idx] - np.asarray(g.contact), axis=1)
-    idx = int(obj_idx[int(np.argmin(d))])
-    noise = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(3), size=3))
-    rot = noise * Rotation.from_euler("xyz", g.euler)
+    chosen = None
+    for k in rng.permutation(len(candidates)):
+        g = candidates[int(k)]
+        d = np.linalg.norm(obs.points[obj_idx] - np.asarray(g.contact), axis=1)
+        idx = int(obj_idx[int(np.argmin(d))])
+        noise = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(3), size=3))
+        rot = noise * Rotation.from_euler("xyz", g.euler)
+        chosen = (idx, Grasp(tuple(map(float, obs.points[idx])),
+                             tuple(map(float, rot.as_euler("xyz")))))
+        if grasp_start_free(scene, obj, state, chosen[1]):
+            break
+    return chosen
+
+
+def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int, Grasp]:
+    """A near-vertical top-down grasp at a random upward-facing visible object point."""
+    obj_idx = np.flatnonzero(obs.is_object)
+    up = obj_idx[obs.normals[obj_idx, 2] > VERTICAL_MIN_NORMAL_Z]
+    pool = up if len(up) else obj_idx
+    idx = int(pool[int(rng.integers(0, len(pool)))])
+    tilt = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(2), size=3) * [1, 1, 0])
+    rot = tilt * Rotation.from_euler("xyz", [math.pi, 0.0, rng.uniform(-math.pi, math.pi)])
     return idx, Grasp(tuple(map(float, obs.points[idx])), tuple(map(float, rot.as_euler("xyz"))))
 
 
@@ -221,16 +265,26 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
     near = None
     if rng.uniform() < cfg.near_feature_share:
         near = str(rng.choice([f.name for f in scene.features]))
-    state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=near)
+    will_push = bool(rng.uniform() < (cfg.pushed_share if obj.hard else cfg.pushed_share_easy))
+    yaw = None
+    if will_push and near is not None and rng.uniform() < cfg.aligned_share:
+        ax, ay = scene.feature(near).approach
+        long_axis = int(np.argmax(obj.extents[:2]))  # 0: object x, 1: object y
+        yaw = math.atan2(ay, ax) - long_axis * math.pi / 2 + rng.normal(0.0, PREP_ANGLE_STD)
+    state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=near, yaw=yaw)
     pushed = False
-    if rng.uniform() < cfg.pushed_share:
+    if will_push:
         pushed_state, out = push(scene, obj, state, _feature_push(scene, obj, state, rng))
         if out.safe:
             state, pushed = pushed_state, True
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
-    sampler = "axis" if rng.uniform() < cfg.axis_share else "hemisphere"
+    u = rng.uniform()
+    sampler = ("axis" if u < cfg.axis_share else
+               "vertical" if u < cfg.axis_share + cfg.vertical_share else "hemisphere")
     if sampler == "axis":
-        idx, action = _axis_grasp_at(obj, state, obs, rng)
+        idx, action = _axis_grasp_at(scene, obj, state, obs, rng)
+    elif sampler == "vertical":
+        idx, action = _vertical_grasp_at(obs, rng)
     else:
         obj_idx = np.flatnonzero(obs.is_object)
         idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
@@ -239,7 +293,7 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
     arrays = _obs_arrays(obs, "")
     arrays["state"] = np.asarray([*state.position, *state.quat], np.float64)
     meta.update(
-        near=near or "", pushed=pushed, sampler=sampler, contact_index=idx,
+        near=near or "", pushed=pushed, aligned=yaw is not None, sampler=sampler, contact_index=idx,
         contact=list(action.contact), euler=list(action.euler), success=bool(out.success),
         lift=out.lift, rotation=out.rotation, slip=out.slip,
         start_in_collision=out.flags.start_in_collision, blew_up=out.flags.blew_up,

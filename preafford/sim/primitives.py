@@ -10,7 +10,8 @@
 
 ``grasp(scene, obj, state, Grasp) -> GraspOutcome`` (paper eq. 2)
     Teleport to the pre-grasp pose (``pregrasp_distance`` back along the approach axis),
-    checked collision-free; open fully; approach with a contact-force guard; close; lift
+    checked collision-free; open fully; approach with a contact-force guard to the contact
+    point and ``dive`` beyond it (so the pads close around material, not its skin); close; lift
     by ``lift_height``; hold ``hold_time``. Success: the object rose more than theta_v,
     rotated less than theta_r relative to the hand, and slipped less than ``max_slip``.
 
@@ -343,6 +344,17 @@ def grasp_pose(action: Grasp) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(action.contact, float), _quat_wxyz(Rotation.from_euler("xyz", action.euler))
 
 
+def grasp_start_free(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
+                     cfg: SimConfig = DEFAULT_SIM) -> bool:
+    """Whether the grasp's pre-grasp pose is collision-free (one physics step, ~2 ms)."""
+    pos, q = grasp_pose(action)
+    approach = Rotation.from_quat(np.roll(q, -1)).apply([0.0, 0.0, 1.0])
+    world = World(scene, obj, state, cfg)
+    world.gripper.teleport(_pose(pos - approach * cfg.grasp.pregrasp_distance, q),
+                           cfg.gripper.max_opening)
+    return not _start_collides(world, _Runner(world, cfg), cfg.grasp.start_penetration)
+
+
 def grasp(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
           cfg: SimConfig = DEFAULT_SIM) -> GraspOutcome:
     """Execute a grasp; the object is lifted and held, then judged."""
@@ -365,8 +377,9 @@ def grasp(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
         runner.flags.start_in_collision = True
         reason = "the pre-grasp pose collides with the scene or the object"
     else:
-        reached = runner.move(pre, pos, q, gc.approach_speed, stop_force=gc.approach_force_guard)
-        blocked = float(np.linalg.norm(reached - pos)) > 1e-6
+        deepest = pos + approach * gc.dive
+        reached = runner.move(pre, deepest, q, gc.approach_speed, stop_force=gc.approach_force_guard)
+        blocked = float(np.linalg.norm(reached - deepest)) > 1e-6
         world.gripper.set_opening(0.0)
         runner.wait(gc.close_time)
         # Relative pose of the object in the hand after closing.
@@ -473,6 +486,7 @@ __all__ = [
     "Trajectory",
     "grasp",
     "grasp_pose",
+    "grasp_start_free",
     "place",
     "push",
     "surface_distance",
