@@ -77,5 +77,6 @@ def bench_collect(trials: int = 40) -> dict:
         out[f"{kind}_s_per_trial"] = report.seconds / trials
         out[f"{kind}_interactions_per_core_hour"] = round(3600.0 * trials / report.seconds)
         out[f"{kind}_success_share" if kind == "grasp" else "pregrasp_safe_share"] = (
-            report.successes / trials)
+            report.successes / trials
+        )
     return out

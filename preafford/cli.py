@@ -137,6 +137,37 @@ def bench_collect_cmd(
     typer.echo(json.dumps(bench_collect(trials)))
 
 
+@app.command()
+def replay(
+    file: Annotated[Path, typer.Argument(help="A session recording (.rrd).")],
+    tolerance: Annotated[
+        float, typer.Option(help="Largest allowed position (m) / rotation (rad) deviation.")
+    ] = 1e-4,
+    summary: Annotated[
+        bool, typer.Option("--summary", help="Print the logged steps; do not simulate.")
+    ] = False,
+) -> None:
+    """Re-execute a recorded session in SAPIEN and print the deviation per step.
+
+    Exit code 1 when a step deviates beyond the tolerance, 2 when the file is not a
+    readable session recording. With --summary, print the step table read from the file.
+    """
+    from preafford.record import RecordingError, format_summary, read_session
+    from preafford.record import replay as replay_session
+
+    try:
+        if summary:
+            typer.echo(format_summary(read_session(file)))
+            return
+        report = replay_session(file, tolerance=tolerance)
+    except RecordingError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(report.format())
+    if not report.ok:
+        raise typer.Exit(1)
+
+
 def main() -> None:
     app()
 

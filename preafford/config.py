@@ -13,7 +13,9 @@ def _positive(obj: object, *names: str) -> None:
     for n in names:
         v = getattr(obj, n)
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{type(obj).__name__}.{n} must be a positive finite number, got {v!r}")
+            raise ValueError(
+                f"{type(obj).__name__}.{n} must be a positive finite number, got {v!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -46,12 +48,23 @@ class PhysicsConfig:
     max_settle_time: float = 2.0
 
     def __post_init__(self) -> None:
-        _positive(self, "timestep", "contact_offset", "max_linear_speed", "max_angular_speed",
-                  "settle_window", "max_settle_time", "rest_linear_speed", "rest_angular_speed")
+        _positive(
+            self,
+            "timestep",
+            "contact_offset",
+            "max_linear_speed",
+            "max_angular_speed",
+            "settle_window",
+            "max_settle_time",
+            "rest_linear_speed",
+            "rest_angular_speed",
+        )
         if self.timestep > 0.02:
             raise ValueError(f"PhysicsConfig.timestep {self.timestep} s is too coarse; use <= 0.02")
         if self.solver_position_iterations < 1 or self.solver_velocity_iterations < 0:
-            raise ValueError("PhysicsConfig solver iterations must be >= 1 (position), >= 0 (velocity)")
+            raise ValueError(
+                "PhysicsConfig solver iterations must be >= 1 (position), >= 0 (velocity)"
+            )
 
     @property
     def steps_per_second(self) -> int:
@@ -100,11 +113,27 @@ class GripperConfig:
     finger_force_limit: float = 40.0
 
     def __post_init__(self) -> None:
-        _positive(self, "max_opening", "finger_length", "finger_width", "finger_thickness",
-                  "pad_clearance", "chamfer_run", "grasp_depth", "palm_mass", "finger_mass",
-                  "drive_stiffness", "drive_damping", "drive_force_limit", "finger_stiffness",
-                  "finger_damping", "finger_force_limit", "rot_stiffness", "rot_damping",
-                  "rot_force_limit")
+        _positive(
+            self,
+            "max_opening",
+            "finger_length",
+            "finger_width",
+            "finger_thickness",
+            "pad_clearance",
+            "chamfer_run",
+            "grasp_depth",
+            "palm_mass",
+            "finger_mass",
+            "drive_stiffness",
+            "drive_damping",
+            "drive_force_limit",
+            "finger_stiffness",
+            "finger_damping",
+            "finger_force_limit",
+            "rot_stiffness",
+            "rot_damping",
+            "rot_force_limit",
+        )
         if self.chamfer_run > self.finger_thickness:
             raise ValueError("GripperConfig.chamfer_run must not exceed finger_thickness")
         if self.pad_clearance + self.grasp_depth >= self.finger_length:
@@ -141,8 +170,17 @@ class PushConfig:
     collision_force: float = 30.0
 
     def __post_init__(self) -> None:
-        _positive(self, "speed", "vertical_speed", "min_tip_height", "start_gap",
-                  "approach_height", "max_displacement", "max_contact_distance", "collision_force")
+        _positive(
+            self,
+            "speed",
+            "vertical_speed",
+            "min_tip_height",
+            "start_gap",
+            "approach_height",
+            "max_displacement",
+            "max_contact_distance",
+            "collision_force",
+        )
 
 
 @dataclass(frozen=True)
@@ -180,9 +218,22 @@ class GraspConfig:
     start_penetration: float = 0.002
 
     def __post_init__(self) -> None:
-        _positive(self, "pregrasp_distance", "approach_speed", "dive", "close_time", "lift_height",
-                  "lift_speed", "hold_time", "theta_v", "theta_r", "max_slip",
-                  "approach_force_guard", "max_contact_distance", "start_penetration")
+        _positive(
+            self,
+            "pregrasp_distance",
+            "approach_speed",
+            "dive",
+            "close_time",
+            "lift_height",
+            "lift_speed",
+            "hold_time",
+            "theta_v",
+            "theta_r",
+            "max_slip",
+            "approach_force_guard",
+            "max_contact_distance",
+            "start_penetration",
+        )
         if self.theta_v >= self.lift_height:
             raise ValueError("GraspConfig.theta_v must be below lift_height, or nothing succeeds")
 

@@ -226,6 +226,21 @@ def _exact_state(d: dict) -> ObjectState:
     return s
 
 
+def _outcome_dict(outcome: PushOutcome | GraspOutcome) -> dict:
+    """``outcome.to_dict()`` without the trajectory (which asdict would deep-copy, ~2 ms)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(outcome):
+        if f.name == "trajectory":
+            continue
+        v = getattr(outcome, f.name)
+        if isinstance(v, ObjectState):
+            v = v.to_dict()
+        elif dataclasses.is_dataclass(v):
+            v = dataclasses.asdict(v)
+        out[f.name] = v
+    return out
+
+
 def _rotation_angle(q0: Sequence[float], q1: Sequence[float]) -> float:
     a, b = np.asarray(q0, float), np.asarray(q1, float)
     dot = abs(float(np.dot(a / np.linalg.norm(a), b / np.linalg.norm(b))))
@@ -600,14 +615,13 @@ class SessionRecorder:
                 fields["euler"] = np.asarray(action.euler, np.float64)
             rec.log("/actions", rr.AnyValues(**fields))
 
-            out = outcome.to_dict()
-            traj = out.pop("trajectory")
+            out = _outcome_dict(outcome)
             flags = outcome.flags
             safe = not (flags.fell_off or flags.gripper_collision or flags.start_in_collision
                         or flags.blew_up)  # fmt: skip
             out["safe"] = safe
             out["type"] = kind
-            out["trajectory_samples"] = len(traj["t"])
+            out["trajectory_samples"] = len(outcome.trajectory.t)
             moved = np.asarray(outcome.state_after.position) - np.asarray(
                 outcome.state_before.position
             )
@@ -1092,8 +1106,8 @@ def _rebuild_object(path: Path, info: dict, geometry: dict) -> ObjectSpec:
         vertices=verts,
         faces=faces,
         parts=parts,
-        density=float(info["density"]),
-        friction=float(info["friction"]),
+        density=info["density"],  # as logged: the hash formats it (1300 vs 1300.0)
+        friction=info["friction"],
         hard=bool(info["hard"]),
         seed=info.get("seed"),
         source=info.get("source", "procedural"),
@@ -1343,7 +1357,7 @@ def format_table(rows: list[dict], columns: Sequence[str] | None = None) -> str:
     cells = [[_fmt(r.get(c)) for c in columns] for r in rows]
     widths = [max(len(c), *(len(row[k]) for row in cells)) for k, c in enumerate(columns)]
     line = lambda vals: "  ".join(v.ljust(w) for v, w in zip(vals, widths, strict=True))  # noqa: E731
-    out = [line(columns), line(["-" * w for w in widths])]
+    out = [line(columns).rstrip(), line(["-" * w for w in widths])]
     out += [line(row).rstrip() for row in cells]
     return "\n".join(out)
 

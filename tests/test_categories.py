@@ -151,13 +151,33 @@ def _support_margin(spec: ObjectSpec) -> float:
     return d if poly.contains(com) else -d
 
 
+#: Heights (fractions of the object's height) at which the signature samples its sections.
+SIGNATURE_LEVELS = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
 def _signature(spec: ObjectSpec) -> np.ndarray:
-    """Scale-free shape signature: normalised extents (sorted plan sides, height) and fill."""
+    """Scale-free shape signature: log normalised extents (plan sides sorted, height), fill
+    (volume / bbox volume) and the section area at five heights over the bbox's plan area."""
     e = spec.extents
     plan = np.sort(e[:2])[::-1]
-    mesh = spec.trimesh()
-    fill = mesh.volume / float(np.prod(e))
-    return np.array([*(np.log(np.r_[plan, e[2]] / e.max())), fill])
+    fill = spec.trimesh().volume / float(np.prod(e))
+    parts = _parts_on_table(spec)
+    areas = []
+    for f in SIGNATURE_LEVELS:
+        z = f * e[2]
+        hulls = [_slice_points(p, z) for p in parts]
+        polys = [MultiPoint([tuple(q) for q in h]).convex_hull for h in hulls if len(h) >= 3]
+        areas.append(unary_union(polys).area / (e[0] * e[1]) if polys else 0.0)
+    return np.array([*(np.log(np.r_[plan, e[2]] / e.max())), fill, *areas])
+
+
+def _nearly_identical(a: np.ndarray, b: np.ndarray) -> bool:
+    """Proportions within 6 %, fill within 0.03 and every sampled section within 0.04."""
+    return bool(
+        np.all(np.abs(a[:3] - b[:3]) < 0.06)
+        and abs(a[3] - b[3]) < 0.03
+        and np.all(np.abs(a[4:] - b[4:]) < 0.04)
+    )
 
 
 # ---------------------------------------------------------------------------------- tests --
@@ -218,9 +238,8 @@ def test_ten_seeds_give_clearly_different_shapes(objects, category):
     sigs = [_signature(s) for s in specs]
     counts = [len(s.parts) for s in specs]
     for i, j in itertools.combinations(range(len(specs)), 2):
-        same_parts = counts[i] == counts[j]
-        close = np.all(np.abs(sigs[i][:3] - sigs[j][:3]) < 0.06) and abs(sigs[i][3] - sigs[j][3]) < 0.03
-        assert not (same_parts and close), f"{category}: seeds {i} and {j} are nearly identical"
+        same = counts[i] == counts[j] and _nearly_identical(sigs[i], sigs[j])
+        assert not same, f"{category}: seeds {i} and {j} are nearly identical"
     # features vary, not just proportions: several different part structures
     assert len(set(counts)) >= 3, f"{category}: part counts {counts}"
 

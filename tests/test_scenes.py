@@ -22,8 +22,11 @@ def test_scene_has_its_features_and_a_table_at_075(name):
 
 
 def test_multi_combination_is_never_a_training_scene():
-    train = {tuple(sorted(f.kind for f in make_scene(n, k).features)) for n in TRAIN_SCENES
-             for k in range(5)}
+    train = {
+        tuple(sorted(f.kind for f in make_scene(n, k).features))
+        for n in TRAIN_SCENES
+        for k in range(5)
+    }
     assert all(len(kinds) == 1 for kinds in train)
     assert tuple(sorted(f.kind for f in make_scene("multi", 0).features)) not in train
 

@@ -22,8 +22,13 @@ def slab(seed: int = 0):
     """A tablet-like slab with seeded proportions (0.20-0.28 x 0.14-0.19 x 6-10 mm)."""
     rng = np.random.default_rng(seed)
     dims = (rng.uniform(0.20, 0.28), rng.uniform(0.14, 0.19), rng.uniform(0.006, 0.010))
-    return object_from_parts([trimesh.creation.box(dims)], category="tablet", name=f"slab{seed}",
-                             density=1300.0, hard=True)
+    return object_from_parts(
+        [trimesh.creation.box(dims)],
+        category="tablet",
+        name=f"slab{seed}",
+        density=1300.0,
+        hard=True,
+    )
 
 
 def tilt_deg(state: ObjectState) -> float:
@@ -151,8 +156,12 @@ def test_same_inputs_bit_identical_in_two_processes():
 
     root = str(pathlib.Path(__file__).resolve().parents[1])
     runs = [
-        subprocess.run([sys.executable, "-c", _SUBPROCESS.format(root=root)], capture_output=True,
-                       text=True, check=True).stdout
+        subprocess.run(
+            [sys.executable, "-c", _SUBPROCESS.format(root=root)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         for _ in range(2)
     ]
     assert runs[0] == runs[1]
@@ -177,9 +186,14 @@ def _feature_trial(name: str, seed: int) -> tuple[bool, bool]:
         "wall": -along.max() + 0.10,  # pressed against the wall
     }[name]
     c = state.position
-    after, out = push(scene, obj, state, Push((c[0], c[1], c[2] + obj.extents[2] / 2),
-                                             tuple(a * push_len)))
-    return best_axis_grasp(scene, obj, state), (out.safe and best_axis_grasp(scene, obj, after)), after
+    after, out = push(
+        scene, obj, state, Push((c[0], c[1], c[2] + obj.extents[2] / 2), tuple(a * push_len))
+    )
+    return (
+        best_axis_grasp(scene, obj, state),
+        (out.safe and best_axis_grasp(scene, obj, after)),
+        after,
+    )
 
 
 @pytest.mark.slow

@@ -673,6 +673,7 @@ def _pliers(rng: np.random.Generator) -> Parts:
     hl = length - jaw_len - jr
     ts = _u(rng, 0.006, 0.0088)  # steel thickness
     grips = _coin(rng, 0.75)
+    stops = grips and _coin(rng, 0.4)
     tg = min(FLAT_MAX_HEIGHT, ts + _u(rng, 0.001, 0.0025))
     spread = _u(rng, 0.012, 0.028)
     bow = _u(rng, 0.0, 0.01)
@@ -689,7 +690,16 @@ def _pliers(rng: np.random.Generator) -> Parts:
             parts.append(_rod(g0, line[1], hws[1] + gh * 0.5, hws[1] + gh, 0.0, tg, 0.002))
             parts.append(_rod(line[1], line[2], hws[1] + gh, hws[2] + gh, 0.0, tg, 0.002))
             parts.append(_frustum(hws[2] + gh, hws[2] + gh, 0.0, tg, SMALL_ROUND, line[2]))
-    parts.append(_frustum(jr, jr, 0.0, ts, ROUND))
+            if stops:  # a finger stop at the front of the grip
+                parts.append(_rod(g0, g0 + (np.array(line[1]) - g0) * 0.2, hws[1] + gh + 0.0025, hws[1] + gh + 0.0025, 0.0, tg, 0.002))
+    if _coin(rng, 0.3):  # leaf spring between the handles, lying flat
+        a, b = np.array([-jr - 0.15 * hl, 0.0]), np.array([-jr - 0.4 * hl, 0.0])
+        parts.append(_rod(a + [0.0, -(0.25 * spread + 0.004)], a + [0.0, 0.25 * spread + 0.004], 0.0015, 0.0015, 0.0, ts * 0.5))
+        parts.append(_rod(b + [0.0, -(0.5 * spread + bow)], b + [0.0, 0.5 * spread + bow], 0.0015, 0.0015, 0.0, ts * 0.5))
+    if _coin(rng, 0.4):  # slip joint: an elongated pivot plate
+        parts.append(_prism(_rounded_rect(2.4 * jr, 2 * jr, jr * 0.99, 6), 0.0, ts))
+    else:
+        parts.append(_frustum(jr, jr, 0.0, ts, ROUND))
     rivet_r = _u(rng, 0.003, 0.005)
     parts.append(_frustum(rivet_r, rivet_r * 0.9, 0.0, min(FLAT_MAX_HEIGHT, ts + _u(rng, 0.0005, 0.0012)), SMALL_ROUND))
     opening = math.radians(_u(rng, 0.0, 6.0)) if _coin(rng, 0.5) else 0.0
@@ -903,12 +913,12 @@ def _can(rng: np.random.Generator) -> Parts:
     """Drink or food can: tapered foot and neck with rim, or seamed food can with ribs; pull tab."""
     kind = _pick(rng, ("soda", "slim", "tall", "food", "stubby", "bottlecan"))
     r, h = {
-        "soda": (_u(rng, 0.031, 0.034), _u(rng, 0.105, 0.125)),
-        "slim": (_u(rng, 0.026, 0.029), _u(rng, 0.13, 0.16)),
-        "tall": (_u(rng, 0.031, 0.034), _u(rng, 0.145, 0.17)),
-        "food": (_u(rng, 0.03, 0.034), _u(rng, 0.07, 0.115)),
-        "stubby": (_u(rng, 0.027, 0.031), _u(rng, 0.075, 0.095)),
-        "bottlecan": (_u(rng, 0.029, 0.033), _u(rng, 0.14, 0.17)),
+        "soda": (_u(rng, 0.03, 0.034), _u(rng, 0.1, 0.13)),
+        "slim": (_u(rng, 0.026, 0.03), _u(rng, 0.12, 0.17)),
+        "tall": (_u(rng, 0.03, 0.034), _u(rng, 0.135, 0.17)),
+        "food": (_u(rng, 0.028, 0.034), _u(rng, 0.07, 0.12)),
+        "stubby": (_u(rng, 0.026, 0.032), _u(rng, 0.07, 0.1)),
+        "bottlecan": (_u(rng, 0.028, 0.033), _u(rng, 0.13, 0.17)),
     }[kind]
     if kind == "food":
         seam = 0.001
@@ -940,46 +950,46 @@ def _can(rng: np.random.Generator) -> Parts:
 
 
 def _box_carton(rng: np.random.Generator) -> Parts:
-    """Small carton standing upright: plain, rounded, gable-top (with fin), lidded or bevelled."""
+    """Small carton standing upright: a body with sharp, rounded or chamfered vertical edges
+    and one of six tops (flat, telescoping lid, gable with fin, bevelled, carry handle, tuck
+    flap)."""
     a = _u(rng, 0.04, 0.068)  # the narrow side: what the gripper closes on
     b = _u(rng, max(0.08, 1.15 * a), 0.14)
     h = _u(rng, 0.08, min(0.2, 3.5 * a))
-    style = _pick(rng, ("plain", "rounded", "gable", "lidded", "bevel", "handle", "flap"))
-    if style == "plain":
-        return [_box((b, a, h), (0.0, 0.0, h / 2))]
-    if style == "rounded":
-        return [_prism(_rounded_rect(b, a, _u(rng, 0.004, 0.012), 4), 0.0, h)]
-    if style == "handle":  # carry handle: two uprights and a grip bar over the top
+    edge = _pick(rng, ("sharp", "rounded", "chamfered"))
+    cut = {"sharp": 0.0, "rounded": _u(rng, 0.004, 0.012), "chamfered": _u(rng, 0.004, 0.012)}[edge]
+    outline = _rounded_rect(b, a, cut, 4 if edge == "rounded" else 2)
+
+    def body(z1: float) -> trimesh.Trimesh:
+        return _prism(outline, 0.0, z1)
+
+    top = _pick(rng, ("flat", "lid", "gable", "bevel", "handle", "flap"))
+    if top == "flat":
+        return [body(h)]
+    if top == "lid":  # telescoping lid over the top
+        lid_h, lip = _u(rng, 0.015, 0.035), _u(rng, 0.001, 0.002)
+        lid = _rounded_rect(b + 2 * lip, a + 2 * lip, cut + lip if cut else 0.0, 4 if edge == "rounded" else 2)
+        return [body(h - lid_h + FUSE), _prism(lid, h - lid_h, h)]
+    if top == "gable":  # milk-carton roof and sealing fin
+        fin, roof = _u(rng, 0.007, 0.012), _u(rng, 0.02, 0.035)
+        zb = h - roof - fin
+        ridge = np.array([[-b / 2, -0.0015], [b / 2, -0.0015], [b / 2, 0.0015], [-b / 2, 0.0015]])
+        return [body(zb + FUSE), _loft([(outline, zb), (ridge, zb + roof)]), _box((b, 0.004, fin + FUSE), (0.0, 0.0, h - fin / 2 - FUSE / 2))]
+    if top == "bevel":
+        inset, zb = _u(rng, 0.004, 0.01), h * _u(rng, 0.75, 0.9)
+        inner = _rounded_rect(b - 2 * inset, a - 2 * inset, max(cut - inset, 0.0), 4 if edge == "rounded" else 2)
+        return [_loft([(outline, 0.0), (outline, zb), (inner, h)])]
+    if top == "handle":  # carry handle: two uprights and a grip bar over the top
         hh, hw = _u(rng, 0.015, 0.03), _u(rng, 0.035, min(0.07, b - 0.01))
         zb = h - hh
         return [
-            _box((b, a, zb), (0.0, 0.0, zb / 2)),
+            body(zb),
             _box((0.006, 0.004, hh + FUSE), (-hw / 2, 0.0, zb + hh / 2)),
             _box((0.006, 0.004, hh + FUSE), (hw / 2, 0.0, zb + hh / 2)),
             _box((hw + 0.006, 0.004, 0.008), (0.0, 0.0, h - 0.004)),
         ]
-    if style == "flap":  # tuck-end top: the flap's tongue stands up at the back edge
-        ft = _u(rng, 0.008, 0.018)
-        return [_box((b, a, h - ft), (0.0, 0.0, (h - ft) / 2)), _box((b * _u(rng, 0.6, 0.9), 0.002, ft + FUSE), (0.0, a / 2 - 0.001, h - ft / 2))]
-    if style == "gable":
-        fin = _u(rng, 0.007, 0.012)
-        roof = _u(rng, 0.02, 0.035)
-        zb = h - roof - fin
-        rect = _rounded_rect(b, a, 0.0)
-        ridge = np.array([[-b / 2, -0.0015], [b / 2, -0.0015], [b / 2, 0.0015], [-b / 2, 0.0015]])
-        return [
-            _box((b, a, zb + FUSE), (0.0, 0.0, (zb + FUSE) / 2)),
-            _loft([(rect, zb), (ridge, zb + roof)]),
-            _box((b, 0.004, fin + FUSE), (0.0, 0.0, h - fin / 2 - FUSE / 2)),
-        ]
-    if style == "lidded":
-        lid_h = _u(rng, 0.015, 0.035)
-        lip = _u(rng, 0.001, 0.002)
-        return [_box((b, a, h - lid_h + FUSE), (0.0, 0.0, (h - lid_h + FUSE) / 2)), _box((b + 2 * lip, a + 2 * lip, lid_h), (0.0, 0.0, h - lid_h / 2))]
-    inset = _u(rng, 0.004, 0.01)
-    zb = h * _u(rng, 0.75, 0.9)
-    rect = _rounded_rect(b, a, 0.0)
-    return [_loft([(rect, 0.0), (rect, zb), (_rounded_rect(b - 2 * inset, a - 2 * inset, 0.0), h)])]
+    ft = _u(rng, 0.008, 0.018)  # tuck-end top: the flap's tongue stands up at the back edge
+    return [body(h - ft), _box((b * _u(rng, 0.6, 0.9), 0.002, ft + FUSE), (0.0, a / 2 - 0.001 - cut * 0.3, h - ft / 2))]
 
 
 def _jar(rng: np.random.Generator) -> Parts:
@@ -1097,8 +1107,8 @@ def _vase(rng: np.random.Generator) -> Parts:
         knots = [(0.0, rb * 0.95), (0.006, rb), (h * 0.75, rb), (h * 0.82, rn), (h - 0.01, rn), (h, rn * 1.4)]
         neck = h - 0.01 - h * 0.82
     else:
-        rf = _u(rng, 0.025, 0.042)
-        rb = _u(rng, max(rf, 0.036), r_max)
+        rf = _u(rng, 0.025, 0.042) if style != "bud" else _u(rng, 0.022, 0.03)
+        rb = _u(rng, max(rf, 0.036 if style != "bud" else 0.026), r_max)
         zb = h * {"amphora": _u(rng, 0.35, 0.5), "bud": _u(rng, 0.2, 0.35), "bulb": _u(rng, 0.3, 0.4), "gourd": 0.25}[style]
         zn = max(zb + 0.03, h - neck - _u(rng, 0.008, 0.03))
         neck = min(neck, h - zn - 0.008)

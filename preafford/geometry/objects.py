@@ -64,11 +64,14 @@ class ObjectSpec:
         if not (MIN_OBJECT_EXTENT <= ext <= MAX_OBJECT_EXTENT):
             raise ValueError(
                 f"object {self.name!r}: largest dimension {ext:.4g} m is outside "
-                f"[{MIN_OBJECT_EXTENT}, {MAX_OBJECT_EXTENT}] m; check the mesh units or pass a scale"
+                f"[{MIN_OBJECT_EXTENT}, {MAX_OBJECT_EXTENT}] m; "
+                "check the mesh units or pass a scale"
             )
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
-        object.__setattr__(self, "parts", tuple(np.asarray(p, dtype=np.float64) for p in self.parts))
+        object.__setattr__(
+            self, "parts", tuple(np.asarray(p, dtype=np.float64) for p in self.parts)
+        )
         mesh = self.trimesh()
         if mesh.is_watertight and mesh.volume > 0:
             props = mesh
@@ -206,7 +209,9 @@ def make_object(category: str, seed: int = 0) -> ObjectSpec:
     from preafford.geometry import categories as _  # noqa: F401 - registers the generators
 
     if category not in CATEGORIES:
-        raise ValueError(f"unknown category {category!r}: choose one of {', '.join(sorted(CATEGORIES))}")
+        raise ValueError(
+            f"unknown category {category!r}: choose one of {', '.join(sorted(CATEGORIES))}"
+        )
     cat = CATEGORIES[category]
     rng = np.random.default_rng([int(seed), sum(map(ord, category))])
     return object_from_parts(

@@ -164,7 +164,9 @@ class Feature:
     def distance(self, xy: np.ndarray) -> np.ndarray:
         """Euclidean distance from each (N, 2) point to the entry segment."""
         d = np.asarray(xy, dtype=float)[..., :2] - np.asarray(self.entry[:2])
-        t = np.clip(d @ np.asarray(self.tangent), -self.tangent_half_length, self.tangent_half_length)
+        t = np.clip(
+            d @ np.asarray(self.tangent), -self.tangent_half_length, self.tangent_half_length
+        )
         closest = np.asarray(self.entry[:2]) + t[..., None] * np.asarray(self.tangent)
         return np.linalg.norm(np.asarray(xy, dtype=float)[..., :2] - closest, axis=-1)
 
@@ -204,13 +206,17 @@ class SceneSpec:
         names = ", ".join(f.name for f in self.features)
         raise KeyError(f"scene {self.name!r} has no feature {kind_or_name!r} (has: {names})")
 
-    def nearest_feature(self, point: np.ndarray | tuple[float, ...]) -> tuple[Feature, float, np.ndarray]:
+    def nearest_feature(
+        self, point: np.ndarray | tuple[float, ...]
+    ) -> tuple[Feature, float, np.ndarray]:
         """The feature nearest to a point, its distance, and the unit xy direction towards it."""
         xy = np.asarray(point, dtype=float)[:2]
         best = min(self.features, key=lambda f: float(f.distance(xy)))
         dist = float(best.distance(xy))
         d = np.asarray(best.entry[:2]) - xy
-        t = np.clip(d @ -np.asarray(best.tangent), -best.tangent_half_length, best.tangent_half_length)
+        t = np.clip(
+            d @ -np.asarray(best.tangent), -best.tangent_half_length, best.tangent_half_length
+        )
         closest = np.asarray(best.entry[:2]) + t * np.asarray(best.tangent)
         vec = closest - xy
         n = np.linalg.norm(vec)
@@ -228,8 +234,9 @@ class SceneSpec:
 # --------------------------------------------------------------------------- builders
 
 
-def _table_boxes(half_x: float, half_y: float, hole: tuple[float, float, float, float] | None,
-                 depth: float) -> list[Box]:
+def _table_boxes(
+    half_x: float, half_y: float, hole: tuple[float, float, float, float] | None, depth: float
+) -> list[Box]:
     """Table top covering [-hx, hx] x [-hy, hy], minus an optional pit (x0, x1, y0, y1).
 
     Around a pit the table is a solid block reaching the pit floor so the pit has walls.
@@ -237,8 +244,12 @@ def _table_boxes(half_x: float, half_y: float, hole: tuple[float, float, float, 
     top = TABLE_TOP_Z
     if hole is None:
         return [
-            Box("table", "table", (0.0, 0.0, top - TABLE_THICKNESS / 2),
-                (half_x, half_y, TABLE_THICKNESS / 2))
+            Box(
+                "table",
+                "table",
+                (0.0, 0.0, top - TABLE_THICKNESS / 2),
+                (half_x, half_y, TABLE_THICKNESS / 2),
+            )
         ]
     x0, x1, y0, y1 = hole
     thick = depth + TABLE_THICKNESS
@@ -252,12 +263,23 @@ def _table_boxes(half_x: float, half_y: float, hole: tuple[float, float, float, 
     boxes = []
     for name, xa, xb, ya, yb in pieces:
         if xb - xa > 1e-6 and yb - ya > 1e-6:
-            boxes.append(Box(name, "table", ((xa + xb) / 2, (ya + yb) / 2, zc),
-                             ((xb - xa) / 2, (yb - ya) / 2, thick / 2)))
+            boxes.append(
+                Box(
+                    name,
+                    "table",
+                    ((xa + xb) / 2, (ya + yb) / 2, zc),
+                    ((xb - xa) / 2, (yb - ya) / 2, thick / 2),
+                )
+            )
     floor_t = TABLE_THICKNESS
-    boxes.append(Box("slot_floor", "slot_floor",
-                     ((x0 + x1) / 2, (y0 + y1) / 2, top - depth - floor_t / 2),
-                     ((x1 - x0) / 2, (y1 - y0) / 2, floor_t / 2)))
+    boxes.append(
+        Box(
+            "slot_floor",
+            "slot_floor",
+            ((x0 + x1) / 2, (y0 + y1) / 2, top - depth - floor_t / 2),
+            ((x1 - x0) / 2, (y1 - y0) / 2, floor_t / 2),
+        )
+    )
     return boxes
 
 
@@ -266,17 +288,26 @@ def _floor() -> Box:
 
 
 def _edge_feature(name: str, x: float, half_y: float) -> Feature:
-    region = Box(f"{name}_region", "table", (x + 0.05, 0.0, TABLE_TOP_Z - 0.05), (0.05, half_y, 0.05))
+    region = Box(
+        f"{name}_region", "table", (x + 0.05, 0.0, TABLE_TOP_Z - 0.05), (0.05, half_y, 0.05)
+    )
     return Feature("edge", name, (x, 0.0, TABLE_TOP_Z), (1.0, 0.0), half_y, region)
 
 
 def _wall(name: str, x: float, half_len: float, height: float) -> tuple[Box, Feature]:
-    box = Box(name, "wall", (x + WALL_THICKNESS / 2, 0.0, TABLE_TOP_Z + height / 2),
-              (WALL_THICKNESS / 2, half_len, height / 2), friction=WALL_FRICTION)
+    box = Box(
+        name,
+        "wall",
+        (x + WALL_THICKNESS / 2, 0.0, TABLE_TOP_Z + height / 2),
+        (WALL_THICKNESS / 2, half_len, height / 2),
+        friction=WALL_FRICTION,
+    )
     return box, Feature("wall", name, (x, 0.0, TABLE_TOP_Z), (1.0, 0.0), half_len, box)
 
 
-def _ramp(name: str, x_top: float, length: float, width: float, angle: float) -> tuple[Box, Feature]:
+def _ramp(
+    name: str, x_top: float, length: float, width: float, angle: float
+) -> tuple[Box, Feature]:
     """A plank rising towards +x whose upper surface ends at ``x_top``, foot sunk into the table."""
     c, s = math.cos(angle), math.sin(angle)
     # Upper-surface foot point sits RAMP_SINK below the table top.
@@ -285,8 +316,14 @@ def _ramp(name: str, x_top: float, length: float, width: float, angle: float) ->
     normal = np.array([-s, 0.0, c])
     center = foot + along * length / 2 - normal * RAMP_THICKNESS / 2
     quat = (math.cos(-angle / 2), 0.0, math.sin(-angle / 2), 0.0)  # rotate about y by -angle
-    box = Box(name, "ramp", tuple(float(v) for v in center), (length / 2, width / 2, RAMP_THICKNESS / 2),
-              quat=quat, friction=RAMP_FRICTION)
+    box = Box(
+        name,
+        "ramp",
+        tuple(float(v) for v in center),
+        (length / 2, width / 2, RAMP_THICKNESS / 2),
+        quat=quat,
+        friction=RAMP_FRICTION,
+    )
     # The foot meets the table top RAMP_SINK / tan(angle) further up the plank.
     entry_x = float(foot[0] + RAMP_SINK / math.tan(angle))
     return box, Feature("slope", name, (entry_x, 0.0, TABLE_TOP_Z), (1.0, 0.0), width / 2, box)
@@ -298,9 +335,15 @@ def _ramp_dims(rng: np.random.Generator) -> tuple[float, float, float]:
 
 
 def _slot_feature(name: str, x0: float, x1: float, y0: float, y1: float, depth: float) -> Feature:
-    region = Box(f"{name}_region", "slot_floor", ((x0 + x1) / 2, (y0 + y1) / 2, TABLE_TOP_Z - depth / 2),
-                 ((x1 - x0) / 2, (y1 - y0) / 2, depth / 2))
-    return Feature("slot", name, (x0, (y0 + y1) / 2, TABLE_TOP_Z), (1.0, 0.0), (y1 - y0) / 2, region)
+    region = Box(
+        f"{name}_region",
+        "slot_floor",
+        ((x0 + x1) / 2, (y0 + y1) / 2, TABLE_TOP_Z - depth / 2),
+        ((x1 - x0) / 2, (y1 - y0) / 2, depth / 2),
+    )
+    return Feature(
+        "slot", name, (x0, (y0 + y1) / 2, TABLE_TOP_Z), (1.0, 0.0), (y1 - y0) / 2, region
+    )
 
 
 def _rotate_feature_frame(f: Feature, yaw: float) -> Feature:
@@ -350,8 +393,12 @@ def _build_multi(rng: np.random.Generator):
     sy0 = sy1 + width  # near lip
     sx0, sx1 = -0.25, 0.25
     boxes = _table_boxes(hx, hy, (sx0, sx1, sy1, sy0), depth)
-    region = Box("slot_region", "slot_floor", (0.0, (sy0 + sy1) / 2, TABLE_TOP_Z - depth / 2),
-                 ((sx1 - sx0) / 2, width / 2, depth / 2))
+    region = Box(
+        "slot_region",
+        "slot_floor",
+        (0.0, (sy0 + sy1) / 2, TABLE_TOP_Z - depth / 2),
+        ((sx1 - sx0) / 2, width / 2, depth / 2),
+    )
     slot = Feature("slot", "slot", (0.0, sy0, TABLE_TOP_Z), (0.0, -1.0), (sx1 - sx0) / 2, region)
     edge = _edge_feature("edge", hx, hy)
     edge = replace(edge, entry=(hx, 0.15, TABLE_TOP_Z), tangent_half_length=hy - 0.25)
@@ -360,8 +407,7 @@ def _build_multi(rng: np.random.Generator):
     wall_box, wall = wall_box.turned(math.pi), wall.turned(math.pi)
     shift = -hx + rng.uniform(0.15, 0.25)
     wall_box = replace(wall_box, center=(wall_box.center[0] + shift, 0.15, wall_box.center[2]))
-    wall = replace(wall, entry=(wall.entry[0] + shift, 0.15, wall.entry[2]),
-                   region=wall_box)
+    wall = replace(wall, entry=(wall.entry[0] + shift, 0.15, wall.entry[2]), region=wall_box)
     ramp_box, ramp = _ramp("slope", hy, *_ramp_dims(rng))
     # Built rising to +x at y=0; turn to rise to +y and shift along x.
     ramp_box, ramp = ramp_box.turned(math.pi / 2), ramp.turned(math.pi / 2)

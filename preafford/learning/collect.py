@@ -40,10 +40,10 @@ from scipy.spatial.transform import Rotation
 
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
 from preafford.sim import grasp, observe, place, push
-from preafford.sim.primitives import grasp_start_free
 from preafford.sim.camera import CameraConfig, Observation, network_frame
+from preafford.sim.primitives import grasp_start_free
 from preafford.sim.sampling import axis_grasps, sample_grasp, sample_push
-from preafford.sim.state import Grasp, ObjectState, Push
+from preafford.sim.state import Grasp, ObjectState, Push, euler_of
 
 Kind = Literal["grasp", "pregrasp"]
 KINDS: tuple[str, ...] = ("grasp", "pregrasp")
@@ -109,8 +109,9 @@ class CollectConfig:
                 "not training scenes (multi is only for evaluation)"
             )
         if not self.categories:
-            default = SPLITS["hard"]["train"] + (SPLITS["easy"]["train"] if self.kind == "grasp"
-                                                 else [])
+            default = SPLITS["hard"]["train"] + (
+                SPLITS["easy"]["train"] if self.kind == "grasp" else []
+            )
             object.__setattr__(self, "categories", tuple(default))
         train = set(SPLITS["hard"]["train"]) | set(SPLITS["easy"]["train"])
         held = [c for c in self.categories if c not in train]
@@ -123,9 +124,16 @@ class CollectConfig:
         object.__setattr__(self, "categories", tuple(self.categories))
         if self.axis_share + self.vertical_share > 1.0:
             raise ValueError("CollectConfig.axis_share + vertical_share must be <= 1")
-        for name in ("near_feature_share", "pushed_share", "pushed_share_easy", "aligned_share", "axis_share",
-                     "vertical_share", "feature_share",
-                     "target_success_share"):
+        for name in (
+            "near_feature_share",
+            "pushed_share",
+            "pushed_share_easy",
+            "aligned_share",
+            "axis_share",
+            "vertical_share",
+            "feature_share",
+            "target_success_share",
+        ):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"CollectConfig.{name} must be in [0, 1], got {v}")
@@ -195,8 +203,9 @@ SLOPE_STOP = (0.003, 0.05)
 PREP_ANGLE_STD = math.radians(10.0)
 
 
-def _feature_push(scene: SceneSpec, obj: ObjectSpec, state: ObjectState,
-                  rng: np.random.Generator) -> Push:
+def _feature_push(
+    scene: SceneSpec, obj: ObjectSpec, state: ObjectState, rng: np.random.Generator
+) -> Push:
     """A push through the object's centre towards the nearest feature, carrying it onto
     the feature by a random amount (see PAST_FEATURE and SLOPE_STOP)."""
     feature, _, direction = scene.nearest_feature(state.position)
@@ -223,13 +232,23 @@ def _draw_setup(cfg: CollectConfig, rng: np.random.Generator):
     scene_seed = int(rng.integers(0, cfg.scene_variants))
     scene = cached_scene(scene_name, scene_seed)
     obj = cached_object(category, shape)
-    meta = {"scene": scene_name, "scene_seed": scene_seed, "category": category,
-            "shape": shape, "hard": bool(obj.hard)}
+    meta = {
+        "scene": scene_name,
+        "scene_seed": scene_seed,
+        "category": category,
+        "shape": shape,
+        "hard": bool(obj.hard),
+    }
     return scene, obj, meta
 
 
-def _axis_grasp_at(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, obs: Observation,
-                   rng: np.random.Generator) -> tuple[int, Grasp]:
+def _axis_grasp_at(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    obs: Observation,
+    rng: np.random.Generator,
+) -> tuple[int, Grasp]:
     """An axis-aligned grasp moved to the nearest visible object point and perturbed; the
     first of the shuffled candidates whose pre-grasp pose is collision-free."""
     candidates = axis_grasps(obj, state)
@@ -241,8 +260,7 @@ def _axis_grasp_at(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, obs: O
         idx = int(obj_idx[int(np.argmin(d))])
         noise = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(3), size=3))
         rot = noise * Rotation.from_euler("xyz", g.euler)
-        chosen = (idx, Grasp(tuple(map(float, obs.points[idx])),
-                             tuple(map(float, rot.as_euler("xyz")))))
+        chosen = (idx, Grasp(tuple(map(float, obs.points[idx])), euler_of(rot)))
         if grasp_start_free(scene, obj, state, chosen[1]):
             break
     return chosen
@@ -254,9 +272,30 @@ def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int,
     up = obj_idx[obs.normals[obj_idx, 2] > VERTICAL_MIN_NORMAL_Z]
     pool = up if len(up) else obj_idx
     idx = int(pool[int(rng.integers(0, len(pool)))])
-    tilt = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(2), size=3) * [1, 1, 0])
+    tilt = Rotation.from_rotvec(
+        rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(2), size=3) * [1, 1, 0]
+    )
     rot = tilt * Rotation.from_euler("xyz", [math.pi, 0.0, rng.uniform(-math.pi, math.pi)])
-    return idx, Grasp(tuple(map(float, obs.points[idx])), tuple(map(float, rot.as_euler("xyz"))))
+    return idx, Grasp(tuple(map(float, obs.points[idx])), euler_of(rot))
+
+
+def sample_training_grasp(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    obs: Observation,
+    rng: np.random.Generator,
+    cfg: CollectConfig,
+) -> tuple[str, int, Grasp]:
+    """Draw a grasp from the collection mixture: (sampler name, point index, grasp)."""
+    u = rng.uniform()
+    if u < cfg.axis_share:
+        return ("axis", *_axis_grasp_at(scene, obj, state, obs, rng))
+    if u < cfg.axis_share + cfg.vertical_share:
+        return ("vertical", *_vertical_grasp_at(obs, rng))
+    obj_idx = np.flatnonzero(obs.is_object)
+    idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+    return "hemisphere", idx, sample_grasp(obs.points[idx], obs.normals[idx], rng)
 
 
 def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
@@ -278,25 +317,24 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
         if out.safe:
             state, pushed = pushed_state, True
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
-    u = rng.uniform()
-    sampler = ("axis" if u < cfg.axis_share else
-               "vertical" if u < cfg.axis_share + cfg.vertical_share else "hemisphere")
-    if sampler == "axis":
-        idx, action = _axis_grasp_at(scene, obj, state, obs, rng)
-    elif sampler == "vertical":
-        idx, action = _vertical_grasp_at(obs, rng)
-    else:
-        obj_idx = np.flatnonzero(obs.is_object)
-        idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
-        action = sample_grasp(obs.points[idx], obs.normals[idx], rng)
+    sampler, idx, action = sample_training_grasp(scene, obj, state, obs, rng, cfg)
     out = grasp(scene, obj, state, action)
     arrays = _obs_arrays(obs, "")
     arrays["state"] = np.asarray([*state.position, *state.quat], np.float64)
     meta.update(
-        near=near or "", pushed=pushed, aligned=yaw is not None, sampler=sampler, contact_index=idx,
-        contact=list(action.contact), euler=list(action.euler), success=bool(out.success),
-        lift=out.lift, rotation=out.rotation, slip=out.slip,
-        start_in_collision=out.flags.start_in_collision, blew_up=out.flags.blew_up,
+        near=near or "",
+        pushed=pushed,
+        aligned=yaw is not None,
+        sampler=sampler,
+        contact_index=idx,
+        contact=list(action.contact),
+        euler=list(action.euler),
+        success=bool(out.success),
+        lift=out.lift,
+        rotation=out.rotation,
+        slip=out.slip,
+        start_in_collision=out.flags.start_in_collision,
+        blew_up=out.flags.blew_up,
         approach_blocked=out.approach_blocked,
     )
     return Trial(arrays, meta)
@@ -306,8 +344,13 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     rng = trial_rng(cfg, index)
     scene, obj, meta = _draw_setup(cfg, rng)
     feature = scene.features[int(rng.integers(0, len(scene.features)))]
-    state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=feature.name,
-                  distance=cfg.feature_distance)
+    state = place(
+        scene,
+        obj,
+        seed=int(rng.integers(0, 2**31 - 1)),
+        near=feature.name,
+        distance=cfg.feature_distance,
+    )
     cam = _camera(cfg)
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=cam)
     obj_idx = np.flatnonzero(obs.is_object)
@@ -321,8 +364,9 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     observed_after = False
     if not (out.flags.fell_off or out.flags.blew_up):
         try:
-            arrays.update(_obs_arrays(observe(scene, obj, after, seed=after_seed, config=cam),
-                                      "after_"))
+            arrays.update(
+                _obs_arrays(observe(scene, obj, after, seed=after_seed, config=cam), "after_")
+            )
             observed_after = True
         except ValueError:  # e.g. the object left the observed region
             pass
@@ -331,13 +375,21 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     arrays["state_before"] = np.asarray([*state.position, *state.quat], np.float64)
     arrays["state_after"] = np.asarray([*after.position, *after.quat], np.float64)
     meta.update(
-        feature=feature.name, preset_direction=preset, contact_index=idx,
-        contact=list(action.contact), displacement=list(action.displacement),
-        contacted=out.contacted, moved=float(np.linalg.norm(out.object_displacement)),
-        rotation=out.rotation, gripper_object_displacement=out.gripper_object_displacement,
-        fell_off=out.flags.fell_off, gripper_collision=out.flags.gripper_collision,
-        start_in_collision=out.flags.start_in_collision, blew_up=out.flags.blew_up,
-        safe=out.safe, observed_after=observed_after,
+        feature=feature.name,
+        preset_direction=preset,
+        contact_index=idx,
+        contact=list(action.contact),
+        displacement=list(action.displacement),
+        contacted=out.contacted,
+        moved=float(np.linalg.norm(out.object_displacement)),
+        rotation=out.rotation,
+        gripper_object_displacement=out.gripper_object_displacement,
+        fell_off=out.flags.fell_off,
+        gripper_collision=out.flags.gripper_collision,
+        start_in_collision=out.flags.start_in_collision,
+        blew_up=out.flags.blew_up,
+        safe=out.safe,
+        observed_after=observed_after,
     )
     return Trial(arrays, meta)
 
@@ -416,16 +468,30 @@ def _local_results(cfg: CollectConfig, indices: list[int], workers: int):
                         broken = True
                         crashed[i] = crashed.get(i, 0) + 1
                         if crashed[i] >= 2:
-                            yield Trial({}, {"index": i, "valid": False, "success": False,
-                                             "error": "worker process crashed (twice)"})
+                            yield Trial(
+                                {},
+                                {
+                                    "index": i,
+                                    "valid": False,
+                                    "success": False,
+                                    "error": "worker process crashed (twice)",
+                                },
+                            )
                         else:
                             pending.append(i)
             if broken:  # requeue everything still in flight
-                for fut, i in futures.items():
+                for i in futures.values():
                     crashed[i] = crashed.get(i, 0) + 1
                     if crashed[i] >= 2:
-                        yield Trial({}, {"index": i, "valid": False, "success": False,
-                                         "error": "worker process crashed (twice)"})
+                        yield Trial(
+                            {},
+                            {
+                                "index": i,
+                                "valid": False,
+                                "success": False,
+                                "error": "worker process crashed (twice)",
+                            },
+                        )
                     else:
                         pending.append(i)
                 ex.shutdown(cancel_futures=True)
@@ -439,13 +505,17 @@ def _ray_results(cfg: CollectConfig, indices: list[int], address: str | None, wo
         raise RuntimeError("the ray backend needs `pip install -e .[cluster]`") from exc
     started = False
     if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else workers,
-                 include_dashboard=False, log_to_driver=False)
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
         started = True
     remote = ray.remote(num_cpus=1, max_retries=1)(run_trial)
     try:
         refs = {remote.remote(cfg, i): i for i in indices[: workers * 8]}
-        queue = list(reversed(indices[workers * 8:]))
+        queue = list(reversed(indices[workers * 8 :]))
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for ref in ready:
@@ -453,8 +523,15 @@ def _ray_results(cfg: CollectConfig, indices: list[int], address: str | None, wo
                 try:
                     yield ray.get(ref)
                 except Exception as exc:  # noqa: BLE001 - worker died or the task failed
-                    yield Trial({}, {"index": i, "valid": False, "success": False,
-                                     "error": f"ray task failed: {type(exc).__name__}"})
+                    yield Trial(
+                        {},
+                        {
+                            "index": i,
+                            "valid": False,
+                            "success": False,
+                            "error": f"ray task failed: {type(exc).__name__}",
+                        },
+                    )
                 if queue:
                     j = queue.pop()
                     refs[remote.remote(cfg, j)] = j
@@ -463,15 +540,29 @@ def _ray_results(cfg: CollectConfig, indices: list[int], address: str | None, wo
             ray.shutdown()
 
 
-def collect(cfg: CollectConfig, out: Path, trials: int, *, start: int = 0, workers: int = 0,
-            backend: str = "local", address: str | None = None, progress: bool = True) -> CollectReport:
+def collect(
+    cfg: CollectConfig,
+    out: Path,
+    trials: int,
+    *,
+    start: int = 0,
+    workers: int = 0,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> CollectReport:
     """Collect trials ``start .. start + trials - 1`` into ``out`` (resumable)."""
     import os
     import time
 
     from tqdm import tqdm
 
-    from preafford.learning.dataset import contiguous_chunks, init_dataset, missing_indices, write_shard
+    from preafford.learning.dataset import (
+        contiguous_chunks,
+        init_dataset,
+        missing_indices,
+        write_shard,
+    )
 
     if trials < 1 or start < 0:
         raise ValueError("--trials must be >= 1 and --start >= 0")
@@ -513,8 +604,13 @@ def collect(cfg: CollectConfig, out: Path, trials: int, *, start: int = 0, worke
                 del buffers[k]
             bar.update(1)
             label = "success" if cfg.kind == "grasp" else "safe"
-            bar.set_postfix({f"{label}": f"{report.successes / report.collected:.2f}",
-                             "invalid": report.invalid}, refresh=False)
+            bar.set_postfix(
+                {
+                    f"{label}": f"{report.successes / report.collected:.2f}",
+                    "invalid": report.invalid,
+                },
+                refresh=False,
+            )
     except KeyboardInterrupt:
         report.interrupted = True
     finally:

@@ -217,7 +217,9 @@ def merge(sources: list[Path], dest: Path) -> int:
     first = records[0]
     for s, r in zip(sources, records, strict=True):
         if (r["kind"], r["config"]) != (first["kind"], first["config"]):
-            raise DatasetError(f"{s} was collected with a different configuration than {sources[0]}")
+            raise DatasetError(
+                f"{s} was collected with a different configuration than {sources[0]}"
+            )
     init_dataset(dest, first["kind"], first["config"])
     existing = list_shards(dest)
     taken = set()
@@ -242,8 +244,15 @@ def merge(sources: list[Path], dest: Path) -> int:
 def stats(roots: list[Path]) -> dict:
     """Counts per category, scene and outcome, and the success share."""
     store = TrialStore(roots)
-    out: dict = {"kind": store.kind, "trials": 0, "valid": 0, "invalid": 0, "errors": {},
-                 "by_category": {}, "by_scene": {}}
+    out: dict = {
+        "kind": store.kind,
+        "trials": 0,
+        "valid": 0,
+        "invalid": 0,
+        "errors": {},
+        "by_category": {},
+        "by_scene": {},
+    }
     outcome_key = "success" if store.kind == "grasp" else "safe"
     for m in store.all_meta():
         out["trials"] += 1
@@ -263,7 +272,8 @@ def stats(roots: list[Path]) -> dict:
     if store.kind == "pregrasp":
         metas = [m for m in store.all_meta() if m.get("valid")]
         for flag in ("fell_off", "gripper_collision", "contacted", "preset_direction"):
-            out[f"{flag}_share"] = (sum(bool(m.get(flag)) for m in metas) / len(metas)
-                                    if metas else 0.0)
+            out[f"{flag}_share"] = (
+                sum(bool(m.get(flag)) for m in metas) / len(metas) if metas else 0.0
+            )
     out["target_success_share"] = store.config.get("target_success_share")
     return out

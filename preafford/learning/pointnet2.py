@@ -264,7 +264,9 @@ def farthest_point_sample(xyz: Tensor, m: int, start: int = FPS_START_INDEX) -> 
 
     xyz: (B, N, 3). Returns (B, m) int64 indices; the first is ``start``, each next one
     the point farthest (squared Euclidean, float32) from those taken; ties go to the
-    lowest index. Exact, O(m N) work in m sequential steps.
+    lowest index. Indices are distinct even when points coincide (a taken point is never
+    taken again; the reference can repeat its start point). Exact, O(m N) work in m
+    sequential steps.
     """
     batch, n, _ = xyz.shape
     if not 1 <= m <= n:
@@ -279,6 +281,7 @@ def farthest_point_sample(xyz: Tensor, m: int, start: int = FPS_START_INDEX) -> 
         out[:, i] = last
         d2 = (xyz - xyz[rows, last].unsqueeze(1)).square().sum(-1)
         nearest = torch.minimum(nearest, d2)
+        nearest[rows, last] = -1.0  # never again: indices stay distinct with duplicates
         last = nearest.argmax(-1)
     return out
 
@@ -376,6 +379,7 @@ def farthest_point_sample_numpy(
         out[i] = last
         diff = pts - pts[last]
         np.minimum(nearest, np.einsum("ij,ij->i", diff, diff), out=nearest)
+        nearest[last] = -1.0  # never again: indices stay distinct with duplicates
         last = int(np.argmax(nearest))
     return out
 

@@ -55,5 +55,7 @@ def scripted_pregrasp(scene_name: str, category: str, seed: int) -> dict:
             "gripper_collision": outcome.flags.gripper_collision,
         },
         "before_push": before,
-        "after_push": best(after_state) if outcome.safe else {"graspable": False, "reason": "unsafe"},
+        "after_push": best(after_state)
+        if outcome.safe
+        else {"graspable": False, "reason": "unsafe"},
     }

@@ -64,15 +64,19 @@ class Gripper:
         self.cfg = cfg
         self.physics = physics
         dt = physics.timestep
-        finger_mat = physx.PhysxMaterial(physics.finger_friction, physics.finger_friction,
-                                         physics.restitution)
-        palm_mat = physx.PhysxMaterial(physics.palm_friction, physics.palm_friction,
-                                       physics.restitution)
+        finger_mat = physx.PhysxMaterial(
+            physics.finger_friction, physics.finger_friction, physics.restitution
+        )
+        palm_mat = physx.PhysxMaterial(
+            physics.palm_friction, physics.palm_friction, physics.restitution
+        )
         groups = [GROUP_GRIPPER, GROUP_OBJECT | GROUP_ENV, 0, 0]
 
         root = physx.PhysxArticulationLinkComponent()
         px, py, pz = cfg.palm_size
-        palm = physx.PhysxCollisionShapeBox(np.array([px / 2, py / 2, pz / 2], np.float32), palm_mat)
+        palm = physx.PhysxCollisionShapeBox(
+            np.array([px / 2, py / 2, pz / 2], np.float32), palm_mat
+        )
         z_base = cfg.tip_z - cfg.finger_length
         palm.local_pose = sapien.Pose([0.0, 0.0, z_base - pz / 2])
         palm.density = cfg.palm_mass / (px * py * pz)
@@ -103,8 +107,9 @@ class Gripper:
             joint.pose_in_parent = frame
             joint.pose_in_child = frame
             joint.set_limits([[0.0, cfg.max_opening / 2]])
-            joint.set_drive_properties(cfg.finger_stiffness, cfg.finger_damping,
-                                       cfg.finger_force_limit)
+            joint.set_drive_properties(
+                cfg.finger_stiffness, cfg.finger_damping, cfg.finger_force_limit
+            )
             e = sapien.Entity()
             e.name = name
             e.add_component(link)
@@ -119,11 +124,15 @@ class Gripper:
         self.drive = physx.PhysxDriveComponent(root)
         root_entity.add_component(self.drive)
         lin = cfg.drive_force_limit * dt
-        for setter in (self.drive.set_drive_property_x, self.drive.set_drive_property_y,
-                       self.drive.set_drive_property_z):
+        for setter in (
+            self.drive.set_drive_property_x,
+            self.drive.set_drive_property_y,
+            self.drive.set_drive_property_z,
+        ):
             setter(cfg.drive_stiffness, cfg.drive_damping, lin)
-        self.drive.set_drive_property_slerp(cfg.rot_stiffness, cfg.rot_damping,
-                                            cfg.rot_force_limit * dt)
+        self.drive.set_drive_property_slerp(
+            cfg.rot_stiffness, cfg.rot_damping, cfg.rot_force_limit * dt
+        )
         self.link_names = {PALM, *FINGER_NAMES}
 
     # ------------------------------------------------------------------ commands
@@ -143,7 +152,9 @@ class Gripper:
 
     def set_velocity(self, linear: np.ndarray) -> None:
         """Velocity feed-forward of the root drive (m/s), no rotation."""
-        self.drive.set_drive_velocity_target(np.asarray(linear, np.float32), np.zeros(3, np.float32))
+        self.drive.set_drive_velocity_target(
+            np.asarray(linear, np.float32), np.zeros(3, np.float32)
+        )
 
     def set_opening(self, opening: float) -> None:
         q = float(np.clip(opening, 0.0, self.cfg.max_opening)) / 2

@@ -149,8 +149,9 @@ def surface_distance(obj: ObjectSpec, state: ObjectState, point: np.ndarray) -> 
     return float(dist[0])
 
 
-def _check_contact(obj: ObjectSpec, state: ObjectState, contact: tuple[float, ...],
-                   max_dist: float, what: str) -> None:
+def _check_contact(
+    obj: ObjectSpec, state: ObjectState, contact: tuple[float, ...], max_dist: float, what: str
+) -> None:
     d = surface_distance(obj, state, np.asarray(contact))
     if d > max_dist:
         raise ValueError(
@@ -202,8 +203,15 @@ class _Runner:
             self.flags.blew_up = True
         return (c.gripper_env, c.gripper_object)
 
-    def move(self, start: np.ndarray, end: np.ndarray, q: np.ndarray, speed: float,
-             threshold: float | None = None, stop_force: float | None = None) -> np.ndarray:
+    def move(
+        self,
+        start: np.ndarray,
+        end: np.ndarray,
+        q: np.ndarray,
+        speed: float,
+        threshold: float | None = None,
+        stop_force: float | None = None,
+    ) -> np.ndarray:
         """Drive the gripper from ``start`` to ``end`` at ``speed``; stop early if the
         gripper-environment force exceeds ``stop_force``. Returns the last target."""
         dist = float(np.linalg.norm(end - start))
@@ -257,14 +265,21 @@ def _fell_off(world: World, scene: SceneSpec, cfg: SimConfig) -> bool:
 # ---------------------------------------------------------------------------- push
 
 
-def push(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Push,
-         cfg: SimConfig = DEFAULT_SIM) -> tuple[ObjectState, PushOutcome]:
+def push(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    action: Push,
+    cfg: SimConfig = DEFAULT_SIM,
+) -> tuple[ObjectState, PushOutcome]:
     """Execute a horizontal push; returns the settled state and the outcome."""
     pc = cfg.push
     d = np.asarray(action.displacement, dtype=float)
     length = float(np.linalg.norm(d))
     if length > pc.max_displacement:
-        raise ValueError(f"push displacement {length:.3f} m exceeds the limit {pc.max_displacement} m")
+        raise ValueError(
+            f"push displacement {length:.3f} m exceeds the limit {pc.max_displacement} m"
+        )
     if length < 1e-4:
         raise ValueError("push displacement is zero: give a direction and a length > 0.1 mm")
     _check_contact(obj, state, action.contact, pc.max_contact_distance, "push")
@@ -290,8 +305,9 @@ def push(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Push,
     if _start_collides(world, runner, cfg.grasp.start_penetration):
         runner.flags.start_in_collision = True
     else:
-        reached = runner.move(high, low, q, pc.vertical_speed, pc.collision_force,
-                              stop_force=pc.collision_force)
+        reached = runner.move(
+            high, low, q, pc.vertical_speed, pc.collision_force, stop_force=pc.collision_force
+        )
         # Horizontal: until first contact, then |d| further (or give up past the object).
         horizon = back + length + 0.05
         step_len = pc.speed * world.dt
@@ -320,7 +336,11 @@ def push(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Push,
     after = state if runner.flags.blew_up else world.object_state()
     runner.flags.fell_off = (not runner.flags.blew_up) and _fell_off(world, scene, cfg)
     moved = np.asarray(after.position[:2]) - np.asarray(state.position[:2])
-    go = float(np.linalg.norm(u * traveled_after - moved)) if contacted else float(np.linalg.norm(moved))
+    go = (
+        float(np.linalg.norm(u * traveled_after - moved))
+        if contacted
+        else float(np.linalg.norm(moved))
+    )
     out = PushOutcome(
         state_before=state,
         state_after=after,
@@ -344,19 +364,30 @@ def grasp_pose(action: Grasp) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(action.contact, float), _quat_wxyz(Rotation.from_euler("xyz", action.euler))
 
 
-def grasp_start_free(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
-                     cfg: SimConfig = DEFAULT_SIM) -> bool:
+def grasp_start_free(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    action: Grasp,
+    cfg: SimConfig = DEFAULT_SIM,
+) -> bool:
     """Whether the grasp's pre-grasp pose is collision-free (one physics step, ~2 ms)."""
     pos, q = grasp_pose(action)
     approach = Rotation.from_quat(np.roll(q, -1)).apply([0.0, 0.0, 1.0])
     world = World(scene, obj, state, cfg)
-    world.gripper.teleport(_pose(pos - approach * cfg.grasp.pregrasp_distance, q),
-                           cfg.gripper.max_opening)
+    world.gripper.teleport(
+        _pose(pos - approach * cfg.grasp.pregrasp_distance, q), cfg.gripper.max_opening
+    )
     return not _start_collides(world, _Runner(world, cfg), cfg.grasp.start_penetration)
 
 
-def grasp(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
-          cfg: SimConfig = DEFAULT_SIM) -> GraspOutcome:
+def grasp(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    action: Grasp,
+    cfg: SimConfig = DEFAULT_SIM,
+) -> GraspOutcome:
     """Execute a grasp; the object is lifted and held, then judged."""
     gc = cfg.grasp
     _check_contact(obj, state, action.contact, gc.max_contact_distance, "grasp")
@@ -378,7 +409,9 @@ def grasp(scene: SceneSpec, obj: ObjectSpec, state: ObjectState, action: Grasp,
         reason = "the pre-grasp pose collides with the scene or the object"
     else:
         deepest = pos + approach * gc.dive
-        reached = runner.move(pre, deepest, q, gc.approach_speed, stop_force=gc.approach_force_guard)
+        reached = runner.move(
+            pre, deepest, q, gc.approach_speed, stop_force=gc.approach_force_guard
+        )
         blocked = float(np.linalg.norm(reached - deepest)) > 1e-6
         world.gripper.set_opening(0.0)
         runner.wait(gc.close_time)
@@ -433,10 +466,17 @@ def _yaw_tilt_quat(rng: np.random.Generator, max_tilt: float, yaw: float | None)
     return _quat_wxyz(r * Rotation.from_euler("z", yaw))
 
 
-def place(scene: SceneSpec, obj: ObjectSpec, seed: int = 0, near: str | None = None,
-          distance: tuple[float, float] = PLACE_NEAR_DISTANCE, cfg: SimConfig = DEFAULT_SIM,
-          max_tries: int = 20, yaw: float | None = None,
-          max_tilt: float = PLACE_MAX_TILT) -> ObjectState:
+def place(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    seed: int = 0,
+    near: str | None = None,
+    distance: tuple[float, float] = PLACE_NEAR_DISTANCE,
+    cfg: SimConfig = DEFAULT_SIM,
+    max_tries: int = 20,
+    yaw: float | None = None,
+    max_tilt: float = PLACE_MAX_TILT,
+) -> ObjectState:
     """Drop ``obj`` at a seeded random spot and let it settle; returns the rest state.
 
     ``near``: a feature kind or name; the object's boundary then starts ``distance`` (m,

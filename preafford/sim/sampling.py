@@ -30,8 +30,13 @@ PUSH_LENGTH_RANGE = (0.03, 0.40)
 PUSH_FEATURE_ANGLE_STD = math.radians(20.0)
 
 
-def surface_samples(obj: ObjectSpec, state: ObjectState, n: int, rng: np.random.Generator,
-                    min_normal_z: float = -0.3) -> tuple[np.ndarray, np.ndarray]:
+def surface_samples(
+    obj: ObjectSpec,
+    state: ObjectState,
+    n: int,
+    rng: np.random.Generator,
+    min_normal_z: float = -0.3,
+) -> tuple[np.ndarray, np.ndarray]:
     """Points and outward normals on the object's surface in the world, not facing down.
 
     A stand-in for the camera's visible surface where tests need one without rendering.
@@ -71,20 +76,27 @@ def sample_grasp(point: np.ndarray, normal: np.ndarray, rng: np.random.Generator
     return Grasp(tuple(map(float, point)), grasp_euler(approach, closing))
 
 
-def sample_push(point: np.ndarray, rng: np.random.Generator,
-                toward: np.ndarray | None = None) -> Push:
+def sample_push(
+    point: np.ndarray, rng: np.random.Generator, toward: np.ndarray | None = None
+) -> Push:
     """A push at ``point`` with a normally distributed length; direction uniform, or
     around the horizontal unit vector ``toward`` with a Gaussian spread."""
     if toward is None:
         ang = rng.uniform(-math.pi, math.pi)
     else:
-        ang = math.atan2(float(toward[1]), float(toward[0])) + rng.normal(0.0, PUSH_FEATURE_ANGLE_STD)
+        ang = math.atan2(float(toward[1]), float(toward[0])) + rng.normal(
+            0.0, PUSH_FEATURE_ANGLE_STD
+        )
     length = float(np.clip(rng.normal(PUSH_LENGTH_MEAN, PUSH_LENGTH_STD), *PUSH_LENGTH_RANGE))
     return Push(tuple(map(float, point)), (length * math.cos(ang), length * math.sin(ang)))
 
 
-def axis_grasps(obj: ObjectSpec, state: ObjectState, inset: float = 0.02,
-                lateral: tuple[float, ...] = (-0.3, 0.0, 0.3)) -> list[Grasp]:
+def axis_grasps(
+    obj: ObjectSpec,
+    state: ObjectState,
+    inset: float = 0.02,
+    lateral: tuple[float, ...] = (-0.3, 0.0, 0.3),
+) -> list[Grasp]:
     """Grasps aligned with the object's own axes: at both ends of its longest axis and of
     its middle axis, approaching along that axis, closing across its thinnest axis.
 
@@ -105,6 +117,10 @@ def axis_grasps(obj: ObjectSpec, state: ObjectState, inset: float = 0.02,
             end = axes[along] * sign
             for frac in lateral:
                 local = end * (ext[along] / 2 - inset) + axes[across] * frac * ext[across] / 2
-                out.append(Grasp(tuple(map(float, rot.apply(local) + center)),
-                                 grasp_euler(-rot.apply(end), rot.apply(axes[thin]))))
+                out.append(
+                    Grasp(
+                        tuple(map(float, rot.apply(local) + center)),
+                        grasp_euler(-rot.apply(end), rot.apply(axes[thin])),
+                    )
+                )
     return out

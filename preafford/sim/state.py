@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -105,8 +106,15 @@ def grasp_euler(approach, closing) -> Vec3:
     y = np.asarray(closing, dtype=float)
     y = _unit(y - z * float(y @ z), "closing (must not be parallel to approach)")
     x = np.cross(y, z)
-    rot = Rotation.from_matrix(np.stack([x, y, z], axis=1))
-    return tuple(float(v) for v in rot.as_euler("xyz"))
+    return euler_of(Rotation.from_matrix(np.stack([x, y, z], axis=1)))
+
+
+def euler_of(rot) -> Vec3:
+    """Extrinsic xyz Euler angles (rad) of a scipy Rotation, the interface convention."""
+    with warnings.catch_warnings():
+        # At gimbal lock scipy warns but still returns angles of the same rotation.
+        warnings.simplefilter("ignore", UserWarning)
+        return tuple(float(v) for v in rot.as_euler("xyz"))
 
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:

@@ -34,12 +34,15 @@ def configure_physx(physics: PhysicsConfig) -> None:
     global _configured
     if _configured == physics:
         return
-    physx.set_scene_config(enable_pcm=True, enable_tgs=True, enable_ccd=False,
-                           enable_enhanced_determinism=False)
+    physx.set_scene_config(
+        enable_pcm=True, enable_tgs=True, enable_ccd=False, enable_enhanced_determinism=False
+    )
     physx.set_shape_config(contact_offset=physics.contact_offset, rest_offset=0.0)
-    physx.set_body_config(solver_position_iterations=physics.solver_position_iterations,
-                          solver_velocity_iterations=physics.solver_velocity_iterations,
-                          sleep_threshold=0.0)
+    physx.set_body_config(
+        solver_position_iterations=physics.solver_position_iterations,
+        solver_velocity_iterations=physics.solver_velocity_iterations,
+        sleep_threshold=0.0,
+    )
     physx.set_default_material(0.5, 0.5, physics.restitution)
     _configured = physics
 
@@ -54,7 +57,9 @@ def state_of(pose: sapien.Pose) -> ObjectState:
 
 def support_floor_z(scene: SceneSpec) -> float:
     """Lowest top surface of any support other than the floor (a slot's floor, else the table)."""
-    tops = [float(b.corners()[:, 2].max()) for b in scene.boxes if b.role in ("table", "slot_floor")]
+    tops = [
+        float(b.corners()[:, 2].max()) for b in scene.boxes if b.role in ("table", "slot_floor")
+    ]
     return min(tops)
 
 
@@ -72,8 +77,14 @@ class ContactSummary:
 class World:
     """One scene: static boxes, the object and (optionally) the gripper."""
 
-    def __init__(self, scene: SceneSpec, obj: ObjectSpec, state: ObjectState,
-                 cfg: SimConfig = DEFAULT_SIM, with_gripper: bool = True) -> None:
+    def __init__(
+        self,
+        scene: SceneSpec,
+        obj: ObjectSpec,
+        state: ObjectState,
+        cfg: SimConfig = DEFAULT_SIM,
+        with_gripper: bool = True,
+    ) -> None:
         configure_physx(cfg.physics)
         self.spec = scene
         self.obj_spec = obj
@@ -92,15 +103,18 @@ class World:
             e = sapien.Entity()
             e.name = ENV_PREFIX + box.name
             e.add_component(comp)
-            e.set_pose(sapien.Pose(np.asarray(box.center, np.float32), np.asarray(box.quat, np.float32)))
+            e.set_pose(
+                sapien.Pose(np.asarray(box.center, np.float32), np.asarray(box.quat, np.float32))
+            )
             self.scene.add_entity(e)
 
         body = physx.PhysxRigidDynamicComponent()
         mat = physx.PhysxMaterial(obj.friction, obj.friction, restitution)
         obj_groups = [GROUP_OBJECT, GROUP_OBJECT | GROUP_GRIPPER | GROUP_ENV, 0, 0]
         for part in obj.parts:
-            shape = physx.PhysxCollisionShapeConvexMesh(np.asarray(part, np.float32),
-                                                        np.ones(3, np.float32), mat)
+            shape = physx.PhysxCollisionShapeConvexMesh(
+                np.asarray(part, np.float32), np.ones(3, np.float32), mat
+            )
             shape.set_collision_groups(obj_groups)
             body.attach(shape)
         _set_mass(body, obj)
@@ -141,7 +155,11 @@ class World:
         lin, ang = self.object_speed()
         p = np.asarray(self.object_entity.pose.p, dtype=float)
         bad = not (math.isfinite(lin) and math.isfinite(ang) and np.all(np.isfinite(p)))
-        bad = bad or lin > self.cfg.physics.max_linear_speed or ang > self.cfg.physics.max_angular_speed
+        bad = (
+            bad
+            or lin > self.cfg.physics.max_linear_speed
+            or ang > self.cfg.physics.max_angular_speed
+        )
         if self.gripper is not None:
             g = np.asarray(self.gripper.pose().p, dtype=float)
             bad = bad or not np.all(np.isfinite(g)) or float(np.abs(g).max()) > 50.0
@@ -193,7 +211,9 @@ class World:
             lin, ang = self.object_speed()
             if self.blew_up():
                 return False
-            calm = calm + 1 if (lin < phys.rest_linear_speed and ang < phys.rest_angular_speed) else 0
+            calm = (
+                calm + 1 if (lin < phys.rest_linear_speed and ang < phys.rest_angular_speed) else 0
+            )
             if calm >= window:
                 return True
         return False
@@ -229,5 +249,7 @@ def _set_mass(body: physx.PhysxRigidDynamicComponent, obj: ObjectSpec) -> None:
         q = [w, x, y, z]
     floor = obj.mass * 1e-8  # keep PhysX happy with degenerate (flat) inertia
     body.set_mass(float(obj.mass))
-    body.set_cmass_local_pose(sapien.Pose(np.asarray(obj.com, np.float32), np.asarray(q, np.float32)))
+    body.set_cmass_local_pose(
+        sapien.Pose(np.asarray(obj.com, np.float32), np.asarray(q, np.float32))
+    )
     body.set_inertia(np.maximum(evals, floor).astype(np.float32))
