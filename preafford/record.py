@@ -103,6 +103,7 @@ __all__ = [
     "heatmap_colors",
     "read_session",
     "replay",
+    "sim_config_hash",
     "summary_table",
 ]
 
@@ -258,11 +259,32 @@ def _one_line(text: str) -> str:
 # --------------------------------------------------------------------------- blueprint
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """A 3D view of /world, a time series of /metrics and the text log."""
+def default_blueprint(
+    target: Sequence[float] | None = None,
+    hidden: Sequence[str] = ("/world/observation/grasp",),
+) -> rrb.Blueprint:
+    """A 3D view of /world, a time series of /metrics and the text log.
+
+    ``target`` (world point, m): where the 3D view's camera looks, from about 1.3 m away
+    (by default the viewer frames everything, and the 6 m floor dwarfs the table).
+    ``hidden``: entities switched off in the 3D view (the grasp heatmap would cover the
+    pre-grasp one; toggle it with its eye icon). Heatmap points are drawn larger than the
+    camera-coloured cloud, so the pre-grasp map shows over it.
+    """
+    eye = None
+    if target is not None:
+        t = np.asarray(target, float)
+        eye = rrb.EyeControls3D(
+            position=t + np.array([-0.8, -0.8, 0.6]), look_target=t, eye_up=(0.0, 0.0, 1.0)
+        )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="world"),
+            rrb.Spatial3DView(
+                origin="/world",
+                name="world",
+                eye_controls=eye,
+                overrides={e: rrb.EntityBehavior(visible=False) for e in hidden},
+            ),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="/metrics", name="c2_hat and scores"),
                 rrb.TextLogView(origin="/log", name="log"),
@@ -383,7 +405,7 @@ class SessionRecorder:
         self.bytes_written = 0
 
         self.rec = rr.RecordingStream(app_id, recording_id=self.recording_id)
-        self.rec.save(self.path, default_blueprint=default_blueprint())
+        self.rec.save(self.path, default_blueprint=default_blueprint(initial_state.position))
         self.rec.send_recording_name(f"{scene.name} / {obj.name}")
         self._log_static(meta or {})
         self.rec.flush()
@@ -557,7 +579,7 @@ class SessionRecorder:
                 v = np.asarray(values, np.float32).reshape(-1)
                 self.rec.log(
                     f"/world/observation/{name}",
-                    rr.Points3D(pts, colors=heatmap_colors(v), radii=0.002),
+                    rr.Points3D(pts, colors=heatmap_colors(v), radii=0.003),
                     rr.AnyValues(score=v),
                 )
             for gone in self._heatmaps - set(heatmaps):
@@ -1146,7 +1168,7 @@ class ReplayReport:
     path: Path
     tolerance: float
     steps: list[StepDeviation]
-    config_matches: bool  # the recorded SimConfig was rebuilt and used
+    config_matches: bool  # the recorded SimConfig was rebuilt (same hash) and used
     sim_config_hash: str
 
     @property
@@ -1180,7 +1202,7 @@ class ReplayReport:
     def format(self) -> str:
         head = f"replay of {self.path}: {len(self.steps)} steps, tolerance {self.tolerance:g}"
         if not self.config_matches:
-            head += " (recorded SimConfig could not be rebuilt: replayed with today's defaults)"
+            head += " (replayed with a SimConfig other than the recorded one)"
         verdict = "OK" if self.ok else "NOT OK"
         tail = (
             f"{verdict}: max position deviation {self.max_position_deviation:.3e} m, "
@@ -1210,7 +1232,11 @@ def replay(
     """
     session = path if isinstance(path, Session) else read_session(path)
     cfg = sim_config or session.sim_config
-    config_matches = sim_config is None and session.sim_config is not None
+    config_matches = (
+        sim_config is None
+        and session.sim_config is not None
+        and sim_config_hash(session.sim_config) == session.record.get("sim_config_hash")
+    )
     cfg = cfg or DEFAULT_SIM
     replayed: dict[int, ObjectState] = {-1: session.initial_state}
     out: list[StepDeviation] = []

@@ -22,6 +22,16 @@ from preafford.learning.pointnet2 import (
     three_nn_cpu,
 )
 
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny tensors: a second intra-op thread only adds contention on shared cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 #: A backbone small enough for 256-point test clouds.
 TINY = PointNet2Config(
     in_channels=4,
@@ -50,8 +60,9 @@ def brute_fps(points: np.ndarray, m: int, start: int) -> np.ndarray:
     return np.array(chosen)
 
 
-def brute_ball(points: np.ndarray, centroids: np.ndarray, radius: float, k: int,
-               mode: str) -> np.ndarray:
+def brute_ball(
+    points: np.ndarray, centroids: np.ndarray, radius: float, k: int, mode: str
+) -> np.ndarray:
     """Reference groups: inside (< r^2) points, nearest-first or index order, first k,
     padded with the first entry (the nearest point when nothing is inside)."""
     pts, cen = points.astype(np.float64), centroids.astype(np.float64)
@@ -115,12 +126,19 @@ def test_ball_query_matches_brute_force(mode: str) -> None:
     pts = cloud(400, 6)
     cen = pts[brute_fps(pts, 30, 0)]
     ref = brute_ball(pts, cen, 0.12, 16, mode)
-    got_torch = ball_query(torch.from_numpy(pts)[None], torch.from_numpy(cen)[None], 0.12, 16,
-                           mode)[0].numpy()
+    got_torch = ball_query(
+        torch.from_numpy(pts)[None], torch.from_numpy(cen)[None], 0.12, 16, mode
+    )[0].numpy()
     from scipy.spatial import cKDTree
 
-    got_cpu = ball_query_cpu(cKDTree(pts.astype(np.float64)), pts.astype(np.float64),
-                             cen.astype(np.float64), 0.12, 16, mode)
+    got_cpu = ball_query_cpu(
+        cKDTree(pts.astype(np.float64)),
+        pts.astype(np.float64),
+        cen.astype(np.float64),
+        0.12,
+        16,
+        mode,
+    )
     for got in (got_torch, got_cpu):
         assert got.shape == (30, 16)
         # Same neighbour multisets; "first" also in the same (index) order.
@@ -137,8 +155,9 @@ def test_ball_query_pads_with_first_neighbour() -> None:
     pts = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [1, 1, 1]], dtype=np.float32)
     cen = pts[[0, 3]]
     for mode in ("nearest", "first"):
-        got = ball_query(torch.from_numpy(pts)[None], torch.from_numpy(cen)[None], 0.05, 6,
-                         mode)[0].tolist()
+        got = ball_query(torch.from_numpy(pts)[None], torch.from_numpy(cen)[None], 0.05, 6, mode)[
+            0
+        ].tolist()
         assert sorted(set(got[0])) == [0, 1, 2] and got[0][3:] == [got[0][0]] * 3
         assert got[1] == [3] * 6  # an isolated centroid groups itself only
 
@@ -175,8 +194,7 @@ def test_cpu_and_torch_hierarchies_agree() -> None:
         assert torch.equal(a.sample_idx[lv], b.sample_idx[lv])
         assert torch.equal(a.group_idx[lv].sort(-1).values, b.group_idx[lv].sort(-1).values)
         assert torch.equal(a.interp_idx[lv], b.interp_idx[lv])
-        torch.testing.assert_close(a.interp_weight[lv], b.interp_weight[lv], atol=1e-5,
-                                   rtol=1e-4)
+        torch.testing.assert_close(a.interp_weight[lv], b.interp_weight[lv], atol=1e-5, rtol=1e-4)
     assert a.level_sizes() == (256, 64, 16, 4)
 
 
@@ -269,5 +287,6 @@ def test_gradient_reaches_every_parameter() -> None:
 def test_index_points_gathers_per_batch_item() -> None:
     values = torch.arange(24.0).view(2, 4, 3)
     idx = torch.tensor([[3, 0], [1, 1]])
-    assert torch.equal(index_points(values, idx), torch.stack([values[0, [3, 0]],
-                                                               values[1, [1, 1]]]))
+    assert torch.equal(
+        index_points(values, idx), torch.stack([values[0, [3, 0]], values[1, [1, 1]]])
+    )

@@ -436,68 +436,68 @@ def _outcome(trial: Trial, kind: str) -> bool:
     return bool(trial.meta.get("success" if kind == "grasp" else "safe"))
 
 
-def _local_results(cfg: CollectConfig, indices: list[int], workers: int):
-    """Yield trials as they finish on a local process pool; a crashed worker's trials are
-    retried once in a fresh pool, then recorded as invalid."""
+def _crashed(index: int) -> Trial:
+    return Trial(
+        {},
+        {
+            "index": index,
+            "valid": False,
+            "success": False,
+            "error": "worker process crashed (the trial killed its process)",
+        },
+    )
+
+
+def _local_results(cfg: CollectConfig, indices: list[int], workers: int, trial_fn=None):
+    """Yield trials as they finish on a local process pool.
+
+    When a worker process dies, the trials that were in flight are re-run one at a time
+    in a fresh process, so exactly the trial that kills its process is recorded as
+    invalid and every other one is still collected.
+    """
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
+    trial_fn = trial_fn or run_trial
     if workers <= 1:
         for i in indices:
-            yield run_trial(cfg, i)
+            yield trial_fn(cfg, i)
         return
     ctx = mp.get_context("spawn")  # no inherited PhysX/Embree state in the workers
     pending = list(reversed(indices))
-    crashed: dict[int, int] = {}
-    max_in_flight = workers * 4
-    while pending:
-        with ProcessPoolExecutor(workers, mp_context=ctx) as ex:
-            futures = {}
-            broken = False
-            while (pending or futures) and not broken:
-                while pending and len(futures) < max_in_flight:
-                    i = pending.pop()
-                    futures[ex.submit(run_trial, cfg, i)] = i
+    suspects: list[int] = []
+    while pending or suspects:
+        isolate = bool(suspects)
+        queue = suspects if isolate else pending
+        limit = 1 if isolate else workers * 4
+        with ProcessPoolExecutor(1 if isolate else workers, mp_context=ctx) as ex:
+            futures: dict = {}
+            while queue or futures:
+                while queue and len(futures) < limit:
+                    i = queue.pop()
+                    futures[ex.submit(trial_fn, cfg, i)] = i
                 done, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+                broken = False
                 for fut in done:
                     i = futures.pop(fut)
                     try:
                         yield fut.result()
                     except BrokenProcessPool:
                         broken = True
-                        crashed[i] = crashed.get(i, 0) + 1
-                        if crashed[i] >= 2:
-                            yield Trial(
-                                {},
-                                {
-                                    "index": i,
-                                    "valid": False,
-                                    "success": False,
-                                    "error": "worker process crashed (twice)",
-                                },
-                            )
+                        if isolate:
+                            yield _crashed(i)
                         else:
-                            pending.append(i)
-            if broken:  # requeue everything still in flight
-                for i in futures.values():
-                    crashed[i] = crashed.get(i, 0) + 1
-                    if crashed[i] >= 2:
-                        yield Trial(
-                            {},
-                            {
-                                "index": i,
-                                "valid": False,
-                                "success": False,
-                                "error": "worker process crashed (twice)",
-                            },
-                        )
-                    else:
-                        pending.append(i)
-                ex.shutdown(cancel_futures=True)
+                            suspects.append(i)
+                if broken:
+                    suspects.extend(futures.values())  # in flight when the pool died
+                    ex.shutdown(cancel_futures=True)
+                    break
 
 
-def _ray_results(cfg: CollectConfig, indices: list[int], address: str | None, workers: int):
+def _ray_results(
+    cfg: CollectConfig, indices: list[int], address: str | None, workers: int, trial_fn=None
+):
     """Yield trials computed as Ray tasks (same trial function as the local pool)."""
     try:
         import ray
@@ -512,7 +512,7 @@ def _ray_results(cfg: CollectConfig, indices: list[int], address: str | None, wo
             log_to_driver=False,
         )
         started = True
-    remote = ray.remote(num_cpus=1, max_retries=1)(run_trial)
+    remote = ray.remote(num_cpus=1, max_retries=1)(trial_fn or run_trial)
     try:
         refs = {remote.remote(cfg, i): i for i in indices[: workers * 8]}
         queue = list(reversed(indices[workers * 8 :]))
@@ -550,8 +550,13 @@ def collect(
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
+    trial_fn=None,
 ) -> CollectReport:
-    """Collect trials ``start .. start + trials - 1`` into ``out`` (resumable)."""
+    """Collect trials ``start .. start + trials - 1`` into ``out`` (resumable).
+
+    ``trial_fn(cfg, index) -> Trial`` replaces :func:`run_trial` (it must be picklable);
+    tests use it to inject crashes.
+    """
     import os
     import time
 
@@ -586,9 +591,9 @@ def collect(
     report = CollectReport(trials, trials - len(todo), 0, 0, 0, 0.0)
     t0 = time.perf_counter()
     if backend == "local":
-        results = _local_results(cfg, todo, workers)
+        results = _local_results(cfg, todo, workers, trial_fn)
     elif backend == "ray":
-        results = _ray_results(cfg, todo, address, workers)
+        results = _ray_results(cfg, todo, address, workers, trial_fn)
     else:
         raise ValueError(f"unknown backend {backend!r}: use local or ray")
     bar = tqdm(total=len(todo), disable=not progress, unit="trial", desc=f"collect {cfg.kind}")

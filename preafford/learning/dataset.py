@@ -69,6 +69,7 @@ def init_dataset(root: Path, kind: str, config: dict) -> None:
     """Create ``root`` for a collection, or check an existing one was made the same way."""
     root.mkdir(parents=True, exist_ok=True)
     manifest = root / MANIFEST
+    config = json.loads(json.dumps(config))  # tuples -> lists, as read back from disk
     record = {"format": FORMAT_VERSION, "kind": kind, "config": config}
     if manifest.exists():
         old = read_manifest(root)

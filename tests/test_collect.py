@@ -1,0 +1,190 @@
+"""Data collection: determinism, resumability, crash handling, storage, Ray parity."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from preafford.cli import app
+from preafford.learning import collect as collect_mod
+from preafford.learning.collect import CollectConfig, collect, run_trial
+from preafford.learning.dataset import (
+    SHARDS,
+    DatasetError,
+    TrialStore,
+    list_shards,
+    merge,
+    stats,
+)
+
+SMALL = dict(shard_size=4, n_points=256, scene_variants=3, shapes_per_category=2)
+
+
+def crash_on_three(cfg, index):
+    """A trial function whose worker process dies on trial 3 (module level: picklable)."""
+    if index == 3:
+        os._exit(1)
+    return run_trial(cfg, index)
+
+
+def _records(root: Path) -> dict[int, dict]:
+    store = TrialStore(root)
+    out = {}
+    for i, m in enumerate(store.meta):
+        arrays = store.arrays(
+            i,
+            ["points", "is_object"] if store.kind == "grasp" else ["before_points", "after_points"],
+        )
+        meta = {k: v for k, v in m.items() if k != "row"}  # row depends on shard layout
+        out[m["index"]] = {"meta": meta, **{k: np.asarray(v) for k, v in arrays.items()}}
+    return out
+
+
+def test_config_rejects_multi_and_test_categories():
+    with pytest.raises(ValueError, match="multi is only for evaluation"):
+        CollectConfig(scenes=("edge", "multi"))
+    with pytest.raises(ValueError, match="unseen test categories are never collected"):
+        CollectConfig(categories=("phone",))
+    assert "mug" not in CollectConfig(kind="pregrasp").categories
+    assert "mug" in CollectConfig(kind="grasp").categories
+
+
+def test_trials_are_deterministic_and_store_what_training_needs(tmp_path):
+    cfg = CollectConfig(kind="pregrasp", **SMALL)
+    a, b = run_trial(cfg, 5), run_trial(cfg, 5)
+    assert a.meta == b.meta
+    for k in a.arrays:
+        assert np.array_equal(a.arrays[k], b.arrays[k])
+    assert a.arrays["before_points"].shape == (256, 3)
+    for key in (
+        "displacement",
+        "gripper_object_displacement",
+        "rotation",
+        "fell_off",
+        "gripper_collision",
+        "contact_index",
+    ):
+        assert key in a.meta
+    assert run_trial(cfg, 6).meta["contact"] != a.meta["contact"]
+
+
+def test_resume_never_duplicates_and_pool_equals_sequential(tmp_path):
+    cfg = CollectConfig(kind="grasp", **SMALL)
+    seq, par = tmp_path / "seq", tmp_path / "par"
+    collect(cfg, seq, 10, workers=1, progress=False)
+    report = collect(cfg, seq, 14, workers=1, progress=False)  # resume: 4 more
+    assert report.already_done == 10 and report.collected == 4
+    collect(cfg, par, 14, workers=2, progress=False)
+    r_seq, r_par = _records(seq), _records(par)
+    assert sorted(r_seq) == list(range(14)) == sorted(r_par)
+    for i in r_seq:
+        assert r_seq[i]["meta"] == r_par[i]["meta"]
+        assert np.array_equal(r_seq[i]["points"], r_par[i]["points"])
+    # Shards never overlap and cover each index once.
+    covered = [i for s in list_shards(seq) for i in s.indices]
+    assert sorted(covered) == list(range(14))
+
+
+def test_a_trial_that_raises_is_recorded_invalid_not_dropped(tmp_path, monkeypatch):
+    real = collect_mod.grasp_trial
+
+    def flaky(cfg, index):
+        if index == 2:
+            raise RuntimeError("simulated failure in trial 2")
+        return real(cfg, index)
+
+    monkeypatch.setattr(collect_mod, "grasp_trial", flaky)
+    report = collect(
+        CollectConfig(kind="grasp", **SMALL), tmp_path / "d", 4, workers=1, progress=False
+    )
+    assert report.invalid == 1
+    s = stats([tmp_path / "d"])
+    assert s["trials"] == 4 and s["invalid"] == 1
+    assert any("simulated failure in trial 2" in e for e in s["errors"])
+
+
+def test_a_crashed_worker_is_recorded_and_the_run_goes_on(tmp_path):
+    report = collect(
+        CollectConfig(kind="grasp", **SMALL),
+        tmp_path / "d",
+        6,
+        workers=2,
+        progress=False,
+        trial_fn=crash_on_three,
+    )
+    assert report.collected == 6 and report.invalid == 1
+    metas = {m["index"]: m for m in TrialStore(tmp_path / "d").all_meta()}
+    assert sorted(metas) == list(range(6))
+    assert not metas[3]["valid"] and "crashed" in metas[3]["error"]
+    assert all(metas[i]["valid"] for i in (0, 1, 2, 4, 5))
+
+
+def test_interrupt_keeps_whole_shards_and_a_rerun_completes(tmp_path, monkeypatch):
+    real = collect_mod.run_trial
+    calls = {"n": 0}
+
+    def interrupting(cfg, index):
+        calls["n"] += 1
+        if calls["n"] == 7:
+            raise KeyboardInterrupt
+        return real(cfg, index)
+
+    cfg = CollectConfig(kind="grasp", **SMALL)
+    report = collect(cfg, tmp_path / "d", 10, workers=1, progress=False, trial_fn=interrupting)
+    assert report.interrupted
+    assert [s.indices for s in list_shards(tmp_path / "d")] == [range(0, 4)]
+    # A half-written shard directory left by a crash is ignored by readers.
+    (tmp_path / "d" / SHARDS / ".tmp-grasp-000000004-000000007-999").mkdir()
+    report = collect(cfg, tmp_path / "d", 10, workers=1, progress=False)
+    assert report.already_done == 4 and report.collected == 6
+    assert sorted(_records(tmp_path / "d")) == list(range(10))
+
+
+def test_a_changed_config_refuses_to_mix(tmp_path):
+    collect(CollectConfig(kind="grasp", **SMALL), tmp_path / "d", 1, workers=1, progress=False)
+    with pytest.raises(DatasetError, match="different configuration"):
+        collect(
+            CollectConfig(kind="grasp", seed=9, **SMALL),
+            tmp_path / "d",
+            1,
+            workers=1,
+            progress=False,
+        )
+
+
+def test_merge_across_machines_and_stats_cli(tmp_path):
+    cfg = CollectConfig(kind="pregrasp", **SMALL)
+    collect(cfg, tmp_path / "a", 4, start=0, workers=1, progress=False)
+    collect(cfg, tmp_path / "b", 4, start=4, workers=1, progress=False)
+    assert merge([tmp_path / "a", tmp_path / "b"], tmp_path / "m") == 2
+    assert sorted(_records(tmp_path / "m")) == list(range(8))
+    with pytest.raises(DatasetError, match="overlaps"):
+        collect(cfg, tmp_path / "c", 2, start=3, workers=1, progress=False)
+        merge([tmp_path / "c"], tmp_path / "m")
+    result = CliRunner().invoke(app, ["data", "stats", str(tmp_path / "m")])
+    assert result.exit_code == 0, result.output
+    s = json.loads(result.output)
+    assert s["kind"] == "pregrasp" and s["valid"] == 8
+    assert sum(r["trials"] for r in s["by_scene"].values()) == 8
+    bad = CliRunner().invoke(app, ["data", "stats", str(tmp_path)])
+    assert bad.exit_code == 2 and "not a preafford dataset" in bad.output
+
+
+@pytest.mark.slow
+def test_ray_backend_matches_the_process_pool(tmp_path):
+    ray = pytest.importorskip("ray")
+    cfg = CollectConfig(kind="grasp", **SMALL)
+    collect(cfg, tmp_path / "pool", 6, workers=2, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        collect(cfg, tmp_path / "ray", 6, workers=2, backend="ray", progress=False)
+    finally:
+        ray.shutdown()
+    a, b = _records(tmp_path / "pool"), _records(tmp_path / "ray")
+    assert sorted(a) == sorted(b) == list(range(6))
+    for i in a:
+        assert a[i]["meta"] == b[i]["meta"]
+        assert np.array_equal(a[i]["points"], b[i]["points"])

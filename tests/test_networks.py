@@ -1,0 +1,358 @@
+"""Modules (A, P, C on a shared backbone), action spaces, and checkpoint I/O."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from preafford.learning.checkpoint import (
+    CheckpointError,
+    checkpoint_paths,
+    load_checkpoint,
+    load_module,
+    save_module,
+)
+from preafford.learning.networks import (
+    GRASP,
+    PUSH,
+    ModuleConfig,
+    Module,
+    euler_to_matrix,
+    gather_features,
+    input_features,
+    matrix_to_euler,
+    rotation_angle,
+)
+from preafford.learning.pointnet2 import PointNet2Config, build_hierarchy
+
+#: A backbone small enough for 256-point clouds.
+TINY = PointNet2Config(
+    sa_points=(64, 16, 4),
+    sa_radii=(0.15, 0.3, 0.8),
+    sa_neighbours=(8, 8, 4),
+    sa_mlps=((16, 32), (32, 64), (64, 64)),
+    fp_mlps=((32,), (32,), (64,)),
+)
+N_POINTS = 256
+SPACES = {"push": PUSH, "grasp": GRASP}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """These tensors are tiny: a second intra-op thread only adds contention (measured
+    20x slower steps on 2 cores shared with other processes)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def scene_batch(batch: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    xyz = torch.rand(batch, N_POINTS, 3, generator=gen) * torch.tensor([0.8, 0.8, 0.3])
+    normals = torch.nn.functional.normalize(torch.randn(batch, N_POINTS, 3, generator=gen), dim=-1)
+    is_object = torch.rand(batch, N_POINTS, generator=gen) < 0.3
+    return xyz, input_features(normals, is_object)
+
+
+def random_actions(name: str, shape: tuple[int, ...], seed: int) -> torch.Tensor:
+    """Interface-valued random actions, encoded to the network representation."""
+    gen = torch.Generator().manual_seed(seed)
+    if name == "push":
+        return PUSH.encode((torch.rand(*shape, 2, generator=gen) - 0.5) * 0.6)
+    euler = (torch.rand(*shape, 3, generator=gen) - 0.5) * torch.tensor([2, 1, 2]) * math.pi
+    return GRASP.encode(euler)
+
+
+# ---- heads -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["push", "grasp"])
+def test_every_head_has_the_documented_shape(name: str) -> None:
+    torch.manual_seed(0)
+    module = Module(ModuleConfig(action=name, backbone=TINY)).eval()
+    dim = SPACES[name].dim
+    xyz, feats = scene_batch(2, 0)
+    f = module.features(xyz, feats, build_hierarchy(xyz, TINY))
+    assert f.shape == (2, N_POINTS, 160)
+    idx = torch.randint(0, N_POINTS, (2, 5))
+    fk, pk = gather_features(f, idx), gather_features(xyz, idx)
+    assert fk.shape == (2, 5, 160) and pk.shape == (2, 5, 3)
+    aff = module.affordance(fk, pk)
+    assert aff.shape == (2, 5) and ((aff >= 0) & (aff <= 1)).all()
+    props = module.propose(fk[:, 0], pk[:, 0], 7, torch.Generator().manual_seed(1))
+    assert props.shape == (2, 7, dim)
+    assert SPACES[name].decode(props).shape == (2, 7, SPACES[name].interface_dim)
+    scores = module.critic(fk[:, 0], pk[:, 0], props)
+    raw = module.critic_raw(fk[:, 0], pk[:, 0], props)
+    assert scores.shape == (2, 7)
+    if SPACES[name].critic_output == "probability":
+        torch.testing.assert_close(scores, torch.sigmoid(raw))
+    else:
+        torch.testing.assert_close(scores, raw)
+    geo, kl = module.cvae_loss(fk[:, 0], pk[:, 0], random_actions(name, (2,), 2))
+    assert geo.shape == (2,) and kl.shape == (2,) and (geo >= 0).all() and (kl >= 0).all()
+    labels = module.affordance_labels(fk, pk, n=4, generator=torch.Generator().manual_seed(3))
+    assert labels.shape == (2, 5)
+
+
+def test_critic_output_kind_follows_the_action_space() -> None:
+    assert GRASP.critic_output == "probability" and PUSH.critic_output == "value"
+
+
+def test_affordance_labels_are_mean_critic_scores_of_proposals() -> None:
+    torch.manual_seed(0)
+    module = Module(ModuleConfig(action="grasp", backbone=TINY)).eval()
+    fk, pk = torch.rand(1, 3, 160), torch.rand(1, 3, 3)
+    labels = module.affordance_labels(fk, pk, n=5, generator=torch.Generator().manual_seed(9))
+    props = module.propose(fk[0], pk[0], 5, torch.Generator().manual_seed(9))
+    torch.testing.assert_close(labels[0], module.critic(fk[0], pk[0], props).mean(-1))
+
+
+def test_wrong_shapes_are_reported() -> None:
+    module = Module(ModuleConfig(action="push", backbone=TINY))
+    with pytest.raises(ValueError, match="action must have 3 axes and last axis 2"):
+        module.critic(torch.rand(2, 160), torch.rand(2, 3), torch.rand(2, 4, 6))
+
+
+# ---- action spaces ---------------------------------------------------------------------
+
+
+def test_euler_conversions_match_scipy_and_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    euler = rng.uniform(-math.pi, math.pi, size=(64, 3))
+    euler[:4, 1] = [math.pi / 2, -math.pi / 2, math.pi / 2 - 1e-9, 0.0]  # gimbal lock
+    ref = Rotation.from_euler("xyz", euler).as_matrix()
+    t = torch.from_numpy(euler)
+    np.testing.assert_allclose(euler_to_matrix(t).numpy(), ref, atol=1e-12)
+    back = GRASP.decode(GRASP.encode(t)).numpy()
+    np.testing.assert_allclose(Rotation.from_euler("xyz", back).as_matrix(), ref, atol=1e-6)
+    np.testing.assert_allclose(
+        Rotation.from_euler("xyz", matrix_to_euler(torch.from_numpy(ref)).numpy()).as_matrix(),
+        ref,
+        atol=1e-6,
+    )
+
+
+def test_decode_orthonormalises_any_6d_vector() -> None:
+    raw = torch.randn(32, 6, generator=torch.Generator().manual_seed(0))
+    mats = GRASP.to_matrix(raw)
+    eye = torch.eye(3).expand(32, 3, 3)
+    torch.testing.assert_close(mats.transpose(-1, -2) @ mats, eye, atol=1e-5, rtol=0)
+    torch.testing.assert_close(torch.linalg.det(mats), torch.ones(32), atol=1e-5, rtol=0)
+
+
+def test_push_encode_decode_round_trip() -> None:
+    d = torch.tensor([[0.2, -0.1], [0.0, 0.35]])
+    torch.testing.assert_close(PUSH.decode(PUSH.encode(d)), d)
+    torch.testing.assert_close(PUSH.encode(d), d / 0.2)
+
+
+def test_grasp_loss_is_symmetric_under_a_half_turn_about_the_approach_axis() -> None:
+    rng = np.random.default_rng(1)
+    target = Rotation.from_euler("xyz", rng.uniform(-math.pi, math.pi, size=(16, 3)))
+    flipped = target * Rotation.from_euler("z", math.pi)  # half turn about gripper +z
+    t1 = GRASP.encode(torch.from_numpy(target.as_euler("xyz")))
+    t2 = GRASP.encode(torch.from_numpy(flipped.as_euler("xyz")))
+    pred = random_actions("grasp", (16,), 5).double()
+    torch.testing.assert_close(GRASP.geometric_loss(pred, t1), GRASP.geometric_loss(pred, t2))
+    # The plain distance does differ between the two targets (so the min is doing the work).
+    assert (GRASP.distance(pred, t1) - GRASP.distance(pred, t2)).abs().max() > 0.1
+    # Both targets are reached exactly by either one.
+    torch.testing.assert_close(GRASP.geometric_loss(t2, t1), torch.zeros(16, dtype=t1.dtype))
+    # The chordal distance is 4 (1 - cos angle).
+    angle = rotation_angle(GRASP.to_matrix(pred), GRASP.to_matrix(t1))
+    torch.testing.assert_close(GRASP.distance(pred, t1), 4 * (1 - torch.cos(angle)))
+
+
+# ---- training ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["grasp", "push"])
+def test_cvae_overfits_a_tiny_fixed_dataset(name: str) -> None:
+    """32 (cloud, point, action) samples: the proposal loss drops by more than half."""
+    torch.manual_seed(0)
+    module = Module(ModuleConfig(action=name, backbone=TINY)).train()
+    xyz, feats = scene_batch(4, 1)
+    hierarchy = build_hierarchy(xyz, TINY)  # computed once, reused every step
+    idx = torch.randint(0, N_POINTS, (4, 8), generator=torch.Generator().manual_seed(2))
+    points = gather_features(xyz, idx).reshape(32, 3)
+    actions = random_actions(name, (32,), 3)
+    params = [*module.backbone.parameters(), *module.head_parameters("proposal")]
+    opt = torch.optim.Adam(params, lr=3e-3)
+    gen = torch.Generator().manual_seed(4)
+    losses = []
+    for _ in range(100):
+        f = gather_features(module.features(xyz, feats, hierarchy), idx).reshape(32, -1)
+        loss = module.proposal_loss(f, points, actions, generator=gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    first, last = np.mean(losses[:5]), np.mean(losses[-5:])
+    assert last < 0.5 * first, (first, last)
+
+
+def test_head_parameters_are_disjoint_from_the_backbone() -> None:
+    module = Module(ModuleConfig(backbone=TINY))
+    backbone = {id(p) for p in module.backbone.parameters()}
+    heads = [
+        {id(p) for p in module.head_parameters(h)} for h in ("affordance", "proposal", "critic")
+    ]
+    assert all(h and not (h & backbone) for h in heads)
+    assert not (heads[0] & heads[1]) and not (heads[1] & heads[2]) and not (heads[0] & heads[2])
+    n_all = sum(1 for _ in module.parameters())
+    assert len(backbone) + sum(map(len, heads)) == n_all
+    with pytest.raises(ValueError, match="unknown head"):
+        module.head_parameters("actor")
+
+
+def test_module_config_validation() -> None:
+    with pytest.raises(ValueError, match="action must be one of"):
+        ModuleConfig(action="pull")
+    with pytest.raises(ValueError, match="kl_weight must be >= 0"):
+        ModuleConfig(kl_weight=-1.0)
+    with pytest.raises(ValueError, match="unknown \\['colour'\\]"):
+        ModuleConfig.from_dict({**ModuleConfig().to_dict(), "colour": 1})
+    cfg = ModuleConfig(action="push", backbone=PointNet2Config.paper())
+    assert ModuleConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+# ---- checkpoints -----------------------------------------------------------------------
+
+
+def _outputs(module: Module) -> list[torch.Tensor]:
+    xyz, feats = scene_batch(2, 7)
+    f = module.features(xyz, feats, build_hierarchy(xyz, module.config.backbone))
+    idx = torch.arange(6).expand(2, 6)
+    fk, pk = gather_features(f, idx), gather_features(xyz, idx)
+    props = module.propose(fk[:, 0], pk[:, 0], 4, torch.Generator().manual_seed(0))
+    return [f, module.affordance(fk, pk), props, module.critic(fk[:, 0], pk[:, 0], props)]
+
+
+def _trained_module(name: str) -> Module:
+    """A module whose batch-norm statistics differ from the defaults."""
+    torch.manual_seed(1)
+    module = Module(ModuleConfig(action=name, backbone=TINY)).train()
+    xyz, feats = scene_batch(2, 8)
+    with torch.no_grad():
+        module.features(xyz, feats, build_hierarchy(xyz, TINY))
+    return module.eval()
+
+
+@pytest.mark.parametrize("form", ["folder", "file"])
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path, form: str) -> None:
+    module = _trained_module("grasp")
+    path = tmp_path / ("ckpt" if form == "folder" else "grasp.safetensors")
+    save_module(path, module, module.config, {"step": 12, "note": "test"})
+    loaded = load_checkpoint(path, action="grasp")
+    assert loaded.meta == {"step": 12, "note": "test"} and loaded.config == module.config
+    assert not loaded.module.training
+    with torch.no_grad():
+        for a, b in zip(_outputs(module), _outputs(loaded.module), strict=True):
+            assert torch.equal(a, b)
+
+
+def test_missing_checkpoint(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="missing .*weights.safetensors"):
+        load_module(tmp_path / "nothing")
+    module = _trained_module("push")
+    weights, _ = save_module(tmp_path / "p.safetensors", module)
+    weights.unlink()
+    with pytest.raises(FileNotFoundError, match="p.safetensors"):
+        load_module(tmp_path / "p.json")
+
+
+def test_corrupt_weights_are_reported(tmp_path) -> None:
+    module = _trained_module("push")
+    weights, _ = save_module(tmp_path / "ckpt", module)
+    data = weights.read_bytes()
+    weights.write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_module(tmp_path / "ckpt")
+    weights.write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_module(tmp_path / "ckpt")
+
+
+def _rewrite_config(config_path, top: dict | None = None, **config_changes) -> None:
+    """Edit a saved JSON config: ``top`` replaces top-level fields, the keywords
+    replace (or add) ModuleConfig fields."""
+    document = json.loads(config_path.read_text())
+    document.update(top or {})
+    document["config"].update(config_changes)
+    config_path.write_text(json.dumps(document))
+
+
+def test_config_that_does_not_match_the_weights(tmp_path) -> None:
+    module = _trained_module("grasp")
+    _, config_path = save_module(tmp_path / "ckpt", module)
+    _rewrite_config(config_path, hidden=64)
+    with pytest.raises(CheckpointError, match=r"affordance_head\.mlp\.0\.weight has shape"):
+        load_module(tmp_path / "ckpt")
+    backbone = dataclasses.replace(
+        TINY,
+        sa_points=(64, 16),
+        sa_radii=(0.15, 0.3),
+        sa_neighbours=(8, 8),
+        sa_mlps=((16, 32), (32, 64)),
+        fp_mlps=((32,), (32,)),
+    )
+    _rewrite_config(config_path, hidden=128, backbone=backbone.to_dict())
+    with pytest.raises(CheckpointError, match=r"unexpected tensors: backbone\.fp\.2\."):
+        load_module(tmp_path / "ckpt")
+    _rewrite_config(config_path, backbone=TINY.to_dict(), latent_size=3)
+    with pytest.raises(CheckpointError, match=r"unknown \['latent_size'\]"):
+        load_module(tmp_path / "ckpt")
+
+
+def test_weights_missing_tensors(tmp_path) -> None:
+    from safetensors.torch import load_file, save_file
+
+    module = _trained_module("grasp")
+    weights, _ = save_module(tmp_path / "ckpt", module)
+    tensors = load_file(str(weights))
+    del tensors["critic_head.mlp.2.bias"]
+    save_file(tensors, str(weights), metadata={"action": "grasp"})
+    with pytest.raises(CheckpointError, match=r"missing tensors: critic_head\.mlp\.2\.bias"):
+        load_module(tmp_path / "ckpt")
+
+
+def test_version_action_and_format_errors(tmp_path) -> None:
+    module = _trained_module("push")
+    _, config_path = save_module(tmp_path / "push.safetensors", module)
+    with pytest.raises(CheckpointError, match="holds a 'push' module, but a 'grasp'"):
+        load_module(tmp_path / "push.json", action="grasp")
+    assert load_module(tmp_path / "push.json", action="push").action_space is PUSH
+    _rewrite_config(config_path, top={"format_version": 99})
+    with pytest.raises(CheckpointError, match="format version 99"):
+        load_module(config_path)
+    config_path.write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_module(config_path)
+    config_path.write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(CheckpointError, match="not a PreAfford module config"):
+        load_module(config_path)
+
+
+def test_weights_of_another_action_space_are_refused(tmp_path) -> None:
+    grasp_w, _ = save_module(tmp_path / "grasp.safetensors", _trained_module("grasp"))
+    push_w, _ = save_module(tmp_path / "push.safetensors", _trained_module("push"))
+    push_w.write_bytes(grasp_w.read_bytes())  # push config, grasp weights
+    with pytest.raises(CheckpointError, match="belong to a 'grasp' module"):
+        load_module(tmp_path / "push.safetensors")
+
+
+def test_checkpoint_paths_and_unserialisable_meta(tmp_path) -> None:
+    assert checkpoint_paths(tmp_path / "a.json") == (
+        tmp_path / "a.safetensors",
+        tmp_path / "a.json",
+    )
+    with pytest.raises(ValueError, match="JSON-serialisable"):
+        save_module(tmp_path / "x", _trained_module("push"), meta={"bad": object()})
