@@ -78,7 +78,8 @@ def collect(
     address: Annotated[str, typer.Option(help="Ray cluster address (with --backend ray).")] = "",
 ) -> None:
     """Collect grasp or pre-grasp trials into sharded, resumable storage."""
-    from preafford.learning.collect import CollectConfig, collect as run
+    from preafford.learning.collect import CollectConfig
+    from preafford.learning.collect import collect as run
 
     kw = {}
     if scenes:
@@ -87,15 +88,17 @@ def collect(
         kw["categories"] = tuple(c.strip() for c in categories.split(",") if c.strip())
     try:
         cfg = CollectConfig(kind=kind, seed=seed, n_points=points, **kw)
-        report = run(cfg, out, trials, start=start, workers=workers, backend=backend,
-                     address=address or None)
+        report = run(
+            cfg, out, trials, start=start, workers=workers, backend=backend, address=address or None
+        )
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     typer.echo(json.dumps(report.to_dict()))
     if report.interrupted:
-        typer.echo("interrupted: completed shards are kept; rerun the same command to resume",
-                   err=True)
+        typer.echo(
+            "interrupted: completed shards are kept; rerun the same command to resume", err=True
+        )
         raise typer.Exit(130)
 
 

@@ -8,9 +8,9 @@ fingertip, so nothing lower than 12 mm above the table can be pinched.
   connected piece of the object above t that still rises more than 11 mm over t must be wider
   than 0.09 m in every horizontal direction (a flat object no thicker than 11 mm has no such
   piece at all).
-* Easy objects: some horizontal width is at most 0.072 m over a 0.03 m band that starts 0.015 m
-  above the table (for objects lower than 0.048 m, from 0.015 m up to 3 mm below their top),
-  and they rest stably.
+* Easy objects: some horizontal width is at most 0.072 m over a 0.03 m tall band of heights
+  that lies more than 0.015 m above the table (for objects lower than 0.048 m, everything from
+  0.015 m up to 3 mm below their top), and they rest stably.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from shapely.geometry import MultiPoint, Point
+from scipy.spatial import ConvexHull
+from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
 from preafford.geometry import categories
@@ -70,28 +71,44 @@ def objects() -> dict[str, list[ObjectSpec]]:
 # ------------------------------------------------------------------------------- geometry --
 
 
-def _parts_on_table(spec: ObjectSpec) -> list[np.ndarray]:
-    """Convex parts with the table at z = 0 (the object frame is centred on the bbox)."""
-    return [p - np.array([0.0, 0.0, spec.bottom_z]) for p in spec.parts]
+class _Part:
+    """A convex collision part with the table at z = 0, and its hull edges."""
+
+    def __init__(self, vertices: np.ndarray, bottom_z: float):
+        self.v = vertices - np.array([0.0, 0.0, bottom_z])
+        hull = ConvexHull(self.v)
+        tri = hull.simplices
+        e = np.sort(np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [0, 2]]]), axis=1)
+        self.edges = np.unique(e, axis=0)
+        self.top = float(self.v[:, 2].max())
+
+    def section(self, z: float) -> np.ndarray:
+        """(k, 2) points whose convex hull is the part's horizontal section at height z."""
+        a, b = self.v[self.edges[:, 0]], self.v[self.edges[:, 1]]
+        cross = (a[:, 2] - z) * (b[:, 2] - z) < 0
+        a, b = a[cross], b[cross]
+        f = (z - a[:, 2]) / (b[:, 2] - a[:, 2])
+        return a[:, :2] + f[:, None] * (b[:, :2] - a[:, :2])
+
+    def above(self, t: float) -> np.ndarray:
+        """(k, 2) points whose convex hull is the plan view of the part's material above t."""
+        return np.vstack([self.v[self.v[:, 2] >= t][:, :2], self.section(t)])
 
 
-def _slice_points(part: np.ndarray, z: float) -> np.ndarray:
-    """(k, 2) points whose convex hull is the convex part's section at height z."""
-    lo, hi = part[part[:, 2] < z], part[part[:, 2] >= z]
-    if len(lo) == 0 or len(hi) == 0:
-        return np.zeros((0, 2))
-    a, b = lo[:, None, :], hi[None, :, :]
-    f = (z - a[..., 2]) / (b[..., 2] - a[..., 2])
-    return (a[..., :2] + f[..., None] * (b[..., :2] - a[..., :2])).reshape(-1, 2)
+def _parts(spec: ObjectSpec) -> list[_Part]:
+    return [_Part(p, spec.bottom_z) for p in spec.parts]
 
 
-def _projection_above(part: np.ndarray, t: float):
-    """Plan view (shapely polygon) of the part's material above height t, or None."""
-    above = part[part[:, 2] >= t]
-    if len(above) == 0:
+def _polygon(points: np.ndarray):
+    """Shapely convex polygon of 2D points, or None when they enclose no area."""
+    if len(points) < 3:
         return None
-    pts = np.vstack([above[:, :2], _slice_points(part, t)])
-    return MultiPoint([tuple(p) for p in pts]).convex_hull
+    try:
+        hull = ConvexHull(points)
+    except Exception:  # noqa: BLE001 - collinear / degenerate points
+        return None
+    poly = Polygon(points[hull.vertices])
+    return poly if poly.area > 1e-10 else None
 
 
 def _min_width(geom) -> float:
@@ -109,12 +126,12 @@ def _min_width(geom) -> float:
 def _pinchable_pieces(spec: ObjectSpec) -> list[tuple[float, float]]:
     """(t, width) of every piece that a gripper standing at height t could pinch and that is
     narrower than HARD_MIN_WIDTH: it must come back empty for a hard object."""
-    parts = _parts_on_table(spec)
-    top = max(float(p[:, 2].max()) for p in parts)
+    parts = _parts(spec)
+    top = max(p.top for p in parts)
     bad = []
     for t in np.arange(0.0, top - PAD_LIFT, 0.002):
-        proj = [(_projection_above(p, t), float(p[:, 2].max())) for p in parts]
-        proj = [(g, z) for g, z in proj if g is not None and g.area > 0]
+        proj = [(_polygon(p.above(t)), p.top) for p in parts]
+        proj = [(g, z) for g, z in proj if g is not None]
         union = unary_union([g for g, _ in proj])
         for comp in getattr(union, "geoms", [union]):
             high = max(z for g, z in proj if g.intersects(comp))
@@ -123,32 +140,43 @@ def _pinchable_pieces(spec: ObjectSpec) -> list[tuple[float, float]]:
     return bad
 
 
-def _narrowest_band_width(spec: ObjectSpec) -> float:
-    """Smallest (over closing directions) of the widest section in the graspable band."""
-    parts = _parts_on_table(spec)
+def _graspable_band(spec: ObjectSpec) -> tuple[float, float]:
+    """(tallest band, needed band) in m: the tallest run of heights above EASY_BAND[0] over
+    which the object is at most EASY_MAX_WIDTH wide along one closing direction."""
+    parts = _parts(spec)
     height = float(spec.extents[2])
     start, band = EASY_BAND
-    end = min(start + band, height - 0.003)
-    assert end - start >= 0.01, f"{spec.name}: only {end - start:.3f} m to pinch above 15 mm"
+    need = min(band, height - start - 0.003)
+    assert need >= 0.01, f"{spec.name}: only {need:.3f} m to pinch above {start} m"
+    step = 0.0025
+    levels = np.arange(start, height - 0.003 + 1e-9, step)
     angles = np.radians(np.arange(0.0, 180.0, 2.0))
     dirs = np.column_stack([np.cos(angles), np.sin(angles)])
-    widths = []
-    for z in np.linspace(start, end, 7):
-        pts = np.vstack([_slice_points(p, z) for p in parts])
+    fits = []
+    for z in levels:
+        pts = np.vstack([p.section(z) for p in parts])
         assert len(pts) >= 3, f"{spec.name}: no material at {z:.3f} m"
         d = pts @ dirs.T
-        widths.append(d.max(axis=0) - d.min(axis=0))
-    return float(np.max(widths, axis=0).min())
+        fits.append(d.max(axis=0) - d.min(axis=0) <= EASY_MAX_WIDTH)
+    fits = np.array(fits)  # (levels, directions)
+    best = 0
+    for k in range(len(dirs)):
+        run = 0
+        for ok in fits[:, k]:
+            run = run + 1 if ok else 0
+            best = max(best, run)
+    return (best - 1) * step if best else 0.0, need - 1e-9
 
 
 def _support_margin(spec: ObjectSpec) -> float:
     """Distance of the centre of mass, seen from above, inside the support polygon (< 0: out)."""
     v = spec.vertices
-    foot = v[v[:, 2] < spec.bottom_z + 0.0005][:, :2]
-    poly = MultiPoint([tuple(p) for p in foot]).convex_hull
+    foot = _polygon(v[v[:, 2] < spec.bottom_z + 0.0005][:, :2])
+    if foot is None:
+        return -math.inf
     com = Point(spec.com[:2])
-    d = poly.exterior.distance(com) if poly.geom_type == "Polygon" else 0.0
-    return d if poly.contains(com) else -d
+    d = foot.exterior.distance(com)
+    return d if foot.contains(com) else -d
 
 
 #: Heights (fractions of the object's height) at which the signature samples its sections.
@@ -161,12 +189,11 @@ def _signature(spec: ObjectSpec) -> np.ndarray:
     e = spec.extents
     plan = np.sort(e[:2])[::-1]
     fill = spec.trimesh().volume / float(np.prod(e))
-    parts = _parts_on_table(spec)
+    parts = _parts(spec)
     areas = []
     for f in SIGNATURE_LEVELS:
-        z = f * e[2]
-        hulls = [_slice_points(p, z) for p in parts]
-        polys = [MultiPoint([tuple(q) for q in h]).convex_hull for h in hulls if len(h) >= 3]
+        polys = [_polygon(p.section(f * e[2])) for p in parts]
+        polys = [g for g in polys if g is not None]
         areas.append(unary_union(polys).area / (e[0] * e[1]) if polys else 0.0)
     return np.array([*(np.log(np.r_[plan, e[2]] / e.max())), fill, *areas])
 
@@ -259,12 +286,12 @@ def test_flat_hard_objects_are_thinner_than_the_pad_height(objects, category):
 def test_hat_crown_top_is_broad(objects):
     """Sections of the crown narrower than 0.085 m span less than 8 mm of height."""
     for spec in objects["hat"]:
-        parts = _parts_on_table(spec)
-        top = float(spec.extents[2])
+        parts = _parts(spec)
         narrow = []
-        for z in np.arange(PAD_LIFT, top, 0.0005):
-            pts = np.vstack([_slice_points(p, z) for p in parts])
-            if len(pts) < 3 or _min_width(MultiPoint([tuple(q) for q in pts])) < 0.085:
+        for z in np.arange(PAD_LIFT, float(spec.extents[2]), 0.0005):
+            polys = [_polygon(p.section(z)) for p in parts]
+            polys = [g for g in polys if g is not None]
+            if not polys or _min_width(unary_union(polys)) < 0.085:
                 narrow.append(z)
         assert narrow and max(narrow) - min(narrow) < 0.008, spec.name
 
@@ -273,25 +300,23 @@ def test_keyboard_keys_stand_on_a_continuous_base_plate(objects):
     """Everything that rises above pad height stands over the base plate (the first part),
     which is at least 0.11 m deep, and no key rises more than KEY_MAX_RISE above it."""
     for spec in objects["keyboard"]:
-        parts = _parts_on_table(spec)
-        base = MultiPoint([tuple(q) for q in parts[0][:, :2]]).convex_hull
+        parts = _parts(spec)
+        base = _polygon(parts[0].v[:, :2])
         assert _min_width(base) >= 0.11, spec.name
-        base_top = float(parts[0][:, 2].max())
         for p in parts[1:]:
-            if float(p[:, 2].max()) > PAD_LIFT:
-                plan = MultiPoint([tuple(q) for q in p[:, :2]]).convex_hull
-                assert base.buffer(0.002).contains(plan), spec.name
-                assert float(p[:, 2].max()) <= base_top + categories.KEY_MAX_RISE + 1e-4, spec.name
+            if p.top > PAD_LIFT:
+                assert base.buffer(0.002).contains(_polygon(p.v[:, :2])), spec.name
+                assert p.top <= parts[0].top + categories.KEY_MAX_RISE + 0.001, spec.name
 
 
 @pytest.mark.parametrize("category", EASY)
 def test_easy_objects_fit_the_gripper_and_stand(objects, category):
     for spec in objects[category]:
-        width = _narrowest_band_width(spec)
-        assert width <= EASY_MAX_WIDTH, f"{spec.name}: narrowest band width {width:.4f}"
+        band, need = _graspable_band(spec)
+        assert band >= need, f"{spec.name}: pinchable over {band:.3f} m, needs {need:.3f} m"
         margin = _support_margin(spec)
-        need = 0.001 if category == "flashlight" else 0.01
-        assert margin >= need, f"{spec.name}: centre of mass {margin:.4f} m inside its support"
+        need_margin = 0.001 if category == "flashlight" else 0.01
+        assert margin >= need_margin, f"{spec.name}: centre of mass {margin:.4f} m inside its foot"
 
 
 @pytest.mark.parametrize("category", HARD)

@@ -21,8 +21,8 @@ from preafford.learning.checkpoint import (
 from preafford.learning.networks import (
     GRASP,
     PUSH,
-    ModuleConfig,
     Module,
+    ModuleConfig,
     euler_to_matrix,
     gather_features,
     input_features,
