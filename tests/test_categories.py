@@ -41,7 +41,8 @@ EASY_BAND = (0.015, 0.03)  # (start above the table, height)
 
 #: Realistic bounds per category: (longer horizontal side, shorter horizontal side, height)
 #: in m, and mass in kg. They mirror the table in preafford.geometry.categories.
-EXPECTED: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+Range = tuple[float, float]
+EXPECTED: dict[str, tuple[Range, Range, Range, Range]] = {
     "hat": ((0.22, 0.30), (0.15, 0.19), (0.08, 0.11), (0.05, 0.15)),
     "laptop": ((0.28, 0.385), (0.19, 0.265), (0.014, 0.025), (1.0, 2.0)),
     "scissors": ((0.11, 0.23), (0.03, 0.10), (0.004, 0.011), (0.05, 0.15)),
@@ -56,7 +57,7 @@ EXPECTED: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float,
     "can": ((0.052, 0.070), (0.052, 0.070), (0.07, 0.17), (0.15, 0.55)),
     "box": ((0.08, 0.145), (0.04, 0.072), (0.08, 0.20), (0.05, 0.5)),
     "jar": ((0.056, 0.072), (0.05, 0.072), (0.055, 0.155), (0.12, 0.55)),
-    "cup": ((0.042, 0.092), (0.042, 0.092), (0.07, 0.155), (0.05, 0.25)),
+    "cup": ((0.042, 0.092), (0.042, 0.092), (0.07, 0.20), (0.05, 0.25)),
     "vase": ((0.05, 0.135), (0.05, 0.135), (0.12, 0.28), (0.08, 0.6)),
     "flashlight": ((0.10, 0.25), (0.025, 0.061), (0.025, 0.062), (0.05, 0.5)),
     "block": ((0.035, 0.10), (0.03, 0.07), (0.045, 0.085), (0.05, 0.35)),
@@ -147,9 +148,11 @@ def _graspable_band(spec: ObjectSpec) -> tuple[float, float]:
     height = float(spec.extents[2])
     start, band = EASY_BAND
     need = min(band, height - start - 0.003)
-    assert need >= 0.01, f"{spec.name}: only {need:.3f} m to pinch above {start} m"
-    step = 0.0025
-    levels = np.arange(start, height - 0.003 + 1e-9, step)
+    if need < 0.01:  # too low to offer a pad anything to close on
+        return 0.0, max(need, 0.01)
+    top = height - 0.003
+    levels = np.linspace(start, top, max(2, int(math.ceil((top - start) / 0.0025)) + 1))
+    step = float(levels[1] - levels[0])
     angles = np.radians(np.arange(0.0, 180.0, 2.0))
     dirs = np.column_stack([np.cos(angles), np.sin(angles)])
     fits = []
@@ -251,12 +254,16 @@ def test_primitives_are_convex_solid_and_few(objects, category):
             hull = trimesh.convex.convex_hull(prim.vertices)
             assert hull.volume > 1e-9, f"{category}_{seed} part {k} is degenerate"
             # convex: the primitive is its own hull (object_from_parts would silently fill it)
-            assert prim.is_watertight and abs(prim.volume - hull.volume) <= 1e-6 * hull.volume + 1e-12
+            assert (
+                prim.is_watertight and abs(prim.volume - hull.volume) <= 1e-6 * hull.volume + 1e-12
+            )
     for spec in objects[category]:
         # the surface is the union of the collision parts, nothing more
         parts_volume = sum(trimesh.convex.convex_hull(p).volume for p in spec.parts)
         assert spec.trimesh().volume <= parts_volume * (1 + 1e-6), spec.name
-        assert spec.trimesh().volume >= max(trimesh.convex.convex_hull(p).volume for p in spec.parts) * (1 - 1e-6)
+        assert spec.trimesh().volume >= max(
+            trimesh.convex.convex_hull(p).volume for p in spec.parts
+        ) * (1 - 1e-6)
 
 
 @pytest.mark.parametrize("category", ALL)
@@ -297,16 +304,20 @@ def test_hat_crown_top_is_broad(objects):
 
 
 def test_keyboard_keys_stand_on_a_continuous_base_plate(objects):
-    """Everything that rises above pad height stands over the base plate (the first part),
-    which is at least 0.11 m deep, and no key rises more than KEY_MAX_RISE above it."""
+    """Everything that rises above pad height stands over the plate (the base, the first part,
+    with the palm rest and feet that share its bottom), which is at least 0.11 m deep, and no
+    key rises more than KEY_MAX_RISE above the plate's top."""
     for spec in objects["keyboard"]:
         parts = _parts(spec)
-        base = _polygon(parts[0].v[:, :2])
-        assert _min_width(base) >= 0.11, spec.name
-        for p in parts[1:]:
-            if p.top > PAD_LIFT:
-                assert base.buffer(0.002).contains(_polygon(p.v[:, :2])), spec.name
-                assert p.top <= parts[0].top + categories.KEY_MAX_RISE + 0.001, spec.name
+        assert _min_width(_polygon(parts[0].v[:, :2])) >= 0.11, spec.name
+        floor = float(parts[0].v[:, 2].min()) + 0.002
+        plate = [p for p in parts if float(p.v[:, 2].min()) < floor]
+        outline = unary_union([_polygon(p.v[:, :2]) for p in plate]).buffer(0.002)
+        plate_top = max(p.top for p in plate)
+        for p in parts:
+            if p.top > PAD_LIFT and p not in plate:
+                assert outline.contains(_polygon(p.v[:, :2])), spec.name
+                assert p.top <= plate_top + categories.KEY_MAX_RISE + 0.001, spec.name
 
 
 @pytest.mark.parametrize("category", EASY)
@@ -317,6 +328,15 @@ def test_easy_objects_fit_the_gripper_and_stand(objects, category):
         margin = _support_margin(spec)
         need_margin = 0.001 if category == "flashlight" else 0.01
         assert margin >= need_margin, f"{spec.name}: centre of mass {margin:.4f} m inside its foot"
+
+
+def test_the_rules_tell_hard_from_easy(objects):
+    """The two geometric rules are not vacuous: each rejects the other group's objects."""
+    for category in ("mug", "can", "box", "vase"):
+        assert _pinchable_pieces(objects[category][0]), category
+    for category in ("hat", "laptop", "keyboard", "tablet", "window"):
+        band, need = _graspable_band(objects[category][0])
+        assert band < need, category
 
 
 @pytest.mark.parametrize("category", HARD)

@@ -247,9 +247,11 @@ def test_backbone_output_shape_for_both_configs() -> None:
     xyz, feats = _inputs(256, 20, batch=2)
     out = Backbone(TINY).eval()(xyz, feats, build_hierarchy(xyz, TINY))
     assert out.shape == (2, 256, 160)
-    xyz, feats = _inputs(600, 21)
-    small = PointNet2Config.small()
-    assert Backbone(small).eval()(xyz, feats, build_hierarchy(xyz, small)).shape == (1, 600, 160)
+    xyz, feats = _inputs(1100, 21)
+    for cfg in (PointNet2Config.small(), PointNet2Config.paper()):
+        with torch.no_grad():
+            out = Backbone(cfg).eval()(xyz, feats, build_hierarchy(xyz, cfg))
+        assert out.shape == (1, 1100, 160)
     with pytest.raises(ValueError, match="features must have shape"):
         Backbone(TINY)(xyz, feats[..., :3], build_hierarchy(xyz, TINY))
 
@@ -258,6 +260,8 @@ def test_hierarchy_from_another_config_is_rejected() -> None:
     xyz, feats = _inputs(600, 22)
     with pytest.raises(ValueError, match="rebuild it"):
         Backbone(PointNet2Config.small())(xyz, feats, build_hierarchy(xyz, TINY))
+    assert PointNet2Config.small().geometry == PointNet2Config(sa_mlps=((8,),) * 4).geometry
+    assert PointNet2Config.small().geometry != PointNet2Config.paper().geometry
 
 
 @pytest.mark.parametrize("method", ["cpu", "torch"])

@@ -64,6 +64,7 @@ from typing import TypeVar
 
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull
 
 from preafford.geometry.objects import Category, register
 
@@ -84,6 +85,8 @@ EASY_MAX_RADIUS = 0.0355
 #: Facets of round primitives.
 ROUND = 28
 SMALL_ROUND = 16
+#: Ring phase that puts a flat facet (not an edge) of a ROUND-gon lying on its side down.
+FACET_DOWN = math.pi / ROUND
 #: Most primitives per object (physics speed).
 MAX_PARTS = 40
 
@@ -180,11 +183,17 @@ def _cylinder(
     center: Sequence[float],
     axis: str = "z",
     sections: int = ROUND,
+    phase: float = 0.0,
 ) -> trimesh.Trimesh:
     """Cylinder of ``height`` along ``axis`` ('x', 'y' or 'z') centred on ``center``."""
-    ring = _ellipse(radius, radius, sections)
+    ring = _ellipse(radius, radius, sections, phase=phase)
     h = height / 2
-    local = np.vstack([np.column_stack([ring, np.full(len(ring), -h)]), np.column_stack([ring, np.full(len(ring), h)])])
+    local = np.vstack(
+        [
+            np.column_stack([ring, np.full(len(ring), -h)]),
+            np.column_stack([ring, np.full(len(ring), h)]),
+        ]
+    )
     order = {"z": [0, 1, 2], "x": [2, 0, 1], "y": [1, 2, 0]}[axis]
     return _hull(local[:, order] + np.asarray(center, dtype=np.float64))
 
@@ -259,7 +268,10 @@ def _arc_band(
         c, s = math.cos(t), math.sin(t)
         e = 2.0 / exponent
         return np.array(
-            [center[0] + a * math.copysign(abs(c) ** e, c), center[1] + b * math.copysign(abs(s) ** e, s)]
+            [
+                center[0] + a * math.copysign(abs(c) ** e, c),
+                center[1] + b * math.copysign(abs(s) ** e, s),
+            ]
         )
 
     def offsets(t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -290,6 +302,23 @@ def _transform(parts: Parts, matrix: np.ndarray) -> Parts:
 
 def _rotate_z(parts: Parts, angle: float, about: Sequence[float] = (0.0, 0.0, 0.0)) -> Parts:
     return _transform(parts, trimesh.transformations.rotation_matrix(angle, [0, 0, 1], about))
+
+
+def _settle_about_y(parts: Parts) -> Parts:
+    """Tilt a body lying along x about the y axis onto the facet of its (x, z) silhouette's
+    lower hull that is under its centre of mass (e.g. a flashlight on head rim and tail)."""
+    pts = np.vstack([p.vertices[:, [0, 2]] for p in parts])
+    vols = np.array([p.volume for p in parts])
+    com_x = float(np.sum(vols * np.array([p.center_mass[0] for p in parts])) / vols.sum())
+    hull = ConvexHull(pts)
+    for simplex, eq in zip(hull.simplices, hull.equations, strict=True):
+        if eq[1] >= -1e-9:  # not facing down
+            continue
+        (xa, za), (xb, zb) = sorted(pts[simplex].tolist())
+        if xa - 1e-9 <= com_x <= xb + 1e-9:
+            angle = math.atan2(zb - za, xb - xa)
+            return _transform(parts, trimesh.transformations.rotation_matrix(angle, [0, 1, 0]))
+    return parts
 
 
 def _drop_to_table(parts: Parts) -> Parts:
@@ -350,7 +379,12 @@ def _hat(rng: np.random.Generator) -> Parts:
     def strip(ya: float, yb: float, za: float, zb: float) -> trimesh.Trimesh:
         """The visor between y = ya and y = yb, its underside rising linearly from za to zb."""
         phi = np.linspace(math.asin(ya / half), math.asin(yb / half), 7)
-        plan = np.vstack([[[x0, ya], [x0, yb]], np.column_stack([x0 + (x1 - x0) * np.cos(phi), half * np.sin(phi)])])
+        plan = np.vstack(
+            [
+                [[x0, ya], [x0, yb]],
+                np.column_stack([x0 + (x1 - x0) * np.cos(phi), half * np.sin(phi)]),
+            ]
+        )
         z = za + (zb - za) * (plan[:, 1] - ya) / (yb - ya)
         return _loft([(plan, z), (plan, z + t)])
 
@@ -369,7 +403,9 @@ def _hat(rng: np.random.Generator) -> Parts:
         plan = _rounded_rect(x1 - x0, 2 * half, corner, 6, ((x0 + x1) / 2, 0.0))
         parts.append(_prism(plan, 0.0, t))
     if _coin(rng, 0.5):  # the snap-back strap at the back, below pinching height
-        parts.append(_box((0.012, _u(rng, 0.04, 0.065), 0.009), (-rx - lean * 0 + 0.004, 0, 0.0045)))
+        parts.append(
+            _box((0.012, _u(rng, 0.04, 0.065), 0.009), (-rx - lean * 0 + 0.004, 0, 0.0045))
+        )
     return parts
 
 
@@ -417,15 +453,34 @@ def _laptop(rng: np.random.Generator) -> Parts:
         length, x = _u(rng, 0.03, 0.06), w * _u(rng, 0.28, 0.38)
         parts += [_cylinder(r, length, (s * x, y_h, back_seam), "x", SMALL_ROUND) for s in (-1, 1)]
     if hinge == "block":  # a rear vent block behind the hinge, as on gaming laptops
-        parts.append(_box((w * _u(rng, 0.5, 0.8), rear + 0.002, base_t * 0.9), (0.0, d / 2 + rear / 2 - 0.001, z0 + base_t * 0.45)))
+        parts.append(
+            _box(
+                (w * _u(rng, 0.5, 0.8), rear + 0.002, base_t * 0.9),
+                (0.0, d / 2 + rear / 2 - 0.001, z0 + base_t * 0.45),
+            )
+        )
     if feet == "round":
         fr, m = _u(rng, 0.004, 0.008), _u(rng, 0.02, 0.04)
         for sx in (-1, 1):
             for sy in (-1, 1):
-                parts.append(_frustum(fr, fr, 0.0, foot_h + FUSE, SMALL_ROUND, (sx * (w / 2 - m), sy * (d / 2 - m))))
+                parts.append(
+                    _frustum(
+                        fr,
+                        fr,
+                        0.0,
+                        foot_h + FUSE,
+                        SMALL_ROUND,
+                        (sx * (w / 2 - m), sy * (d / 2 - m)),
+                    )
+                )
     elif feet == "strips":
         for sy in (-1, 1):
-            parts.append(_box((w * _u(rng, 0.6, 0.8), 0.006, foot_h + FUSE), (0.0, sy * (d / 2 - 0.02), (foot_h + FUSE) / 2)))
+            parts.append(
+                _box(
+                    (w * _u(rng, 0.6, 0.8), 0.006, foot_h + FUSE),
+                    (0.0, sy * (d / 2 - 0.02), (foot_h + FUSE) / 2),
+                )
+            )
     return parts
 
 
@@ -454,22 +509,56 @@ def _scissors(rng: np.random.Generator) -> Parts:
         lever: Parts = []
         off = side * _u(rng, 0.0, 0.002)
         blade = np.array(
-            [[-_BLADE_ROOT_BACK, off - root_w / 2], [-_BLADE_ROOT_BACK, off + root_w / 2], [blade_len, off + tip_w / 2], [blade_len, off - tip_w / 2]]
+            [
+                [-_BLADE_ROOT_BACK, off - root_w / 2],
+                [-_BLADE_ROOT_BACK, off + root_w / 2],
+                [blade_len, off + tip_w / 2],
+                [blade_len, off - tip_w / 2],
+            ]
         )
         lever.append(_prism(blade, z_blade, z_blade + bt))
         ao, bo = ai + rw, bi + rw
         cx, cy = -shank - _BLADE_ROOT_BACK - ao, side * (bo + 0.001)
         segments = (10 if plastic else 8) + (2 if ai > 0.015 else 0)
-        lever += _arc_band((cx, cy), (ai + rw / 2, bi + rw / 2), rw, (0.0, ht), (0.0, 2 * np.pi), segments, "xy")
-        lever.append(_rod((-0.004, side * 0.002), (cx + ai + rw * 0.5, cy), root_w * 0.35, rw * 0.75, 0.0, max(ht, 2 * bt), 0.0))
+        lever += _arc_band(
+            (cx, cy), (ai + rw / 2, bi + rw / 2), rw, (0.0, ht), (0.0, 2 * np.pi), segments, "xy"
+        )
+        lever.append(
+            _rod(
+                (-0.004, side * 0.002),
+                (cx + ai + rw * 0.5, cy),
+                root_w * 0.35,
+                rw * 0.75,
+                0.0,
+                max(ht, 2 * bt),
+                0.0,
+            )
+        )
         if style != "classic" and side == -1 and _coin(rng, 0.6):  # finger rest spur
             spur_x = cx - ao * 0.4
-            lever.append(_rod((spur_x, cy + side * (bo - rw)), (spur_x + 0.01, cy + side * (bo + 0.011)), rw * 0.5, rw * 0.35, 0.0, ht * 0.8))
+            lever.append(
+                _rod(
+                    (spur_x, cy + side * (bo - rw)),
+                    (spur_x + 0.01, cy + side * (bo + 0.011)),
+                    rw * 0.5,
+                    rw * 0.35,
+                    0.0,
+                    ht * 0.8,
+                )
+            )
         parts += _rotate_z(lever, -side * opening / 2)
     if plastic and _coin(rng, 0.5):  # moulded bolster around the pivot
-        parts.append(_prism(_ellipse(_u(rng, 0.012, 0.02), root_w * 0.6, 12, (-0.006, 0.0)), 0.0, min(ht, 2 * bt + 0.002)))
+        parts.append(
+            _prism(
+                _ellipse(_u(rng, 0.012, 0.02), root_w * 0.6, 12, (-0.006, 0.0)),
+                0.0,
+                min(ht, 2 * bt + 0.002),
+            )
+        )
     pivot_top = min(FLAT_MAX_HEIGHT, max(ht, 2 * bt) + _u(rng, 0.0008, 0.0015))
-    parts.append(_frustum(_u(rng, 0.003, 0.0055), _u(rng, 0.003, 0.0055), 0.0, pivot_top, SMALL_ROUND))
+    parts.append(
+        _frustum(_u(rng, 0.003, 0.0055), _u(rng, 0.003, 0.0055), 0.0, pivot_top, SMALL_ROUND)
+    )
     return parts
 
 
@@ -483,16 +572,31 @@ _KEYS_MAIN = (
     (4, 0.0, 2.25, 1), (4, 2.25, 10.0, 1), (4, 12.25, 2.75, 1),
     (5, 0.0, 3.75, 1), (5, 3.75, 6.25, 1), (5, 10.0, 5.0, 1),
 )  # fmt: skip
-_KEYS_NAV = ((0, 15.25, 3.0, 1), (1, 15.25, 3.0, 1), (2, 15.25, 3.0, 1), (4, 16.25, 1.0, 1), (5, 15.25, 3.0, 1))
+_KEYS_NAV = (
+    (0, 15.25, 3.0, 1),
+    (1, 15.25, 3.0, 1),
+    (2, 15.25, 3.0, 1),
+    (4, 16.25, 1.0, 1),
+    (5, 15.25, 3.0, 1),
+)
 _KEYS_NUMPAD = (
     (1, 18.5, 4.0, 1), (2, 18.5, 3.0, 1), (3, 18.5, 3.0, 1), (2, 21.5, 1.0, 2),
     (4, 18.5, 3.0, 1), (5, 18.5, 2.0, 1), (5, 20.5, 1.0, 1), (4, 21.5, 1.0, 2),
 )  # fmt: skip
-_KEYS_ARROWS_COMPACT = ((4, 15.0, 1.0, 1), (5, 14.0, 3.0, 1), (0, 15.25, 1.0, 1), (1, 15.0, 1.0, 2), (3, 15.0, 1.0, 1))
+_KEYS_ARROWS_COMPACT = (
+    (4, 15.0, 1.0, 1),
+    (5, 14.0, 3.0, 1),
+    (0, 15.25, 1.0, 1),
+    (1, 15.0, 1.0, 2),
+    (3, 15.0, 1.0, 1),
+)
 #: layout name -> (key blocks, gap in rows between the function row and the main block).
 _KEYBOARD_LAYOUTS: dict[str, tuple[tuple[tuple[float, float, float, float], ...], float]] = {
     "full": (_KEYS_FUNCTION + _KEYS_MAIN + _KEYS_NAV + _KEYS_NUMPAD, 0.5),
-    "numpad_only": (_KEYS_FUNCTION + _KEYS_MAIN + tuple((r, x - 3.25, w, h) for r, x, w, h in _KEYS_NUMPAD), 0.5),
+    "numpad_only": (
+        _KEYS_FUNCTION + _KEYS_MAIN + tuple((r, x - 3.25, w, h) for r, x, w, h in _KEYS_NUMPAD),
+        0.5,
+    ),
     "tenkeyless": (_KEYS_FUNCTION + _KEYS_MAIN + _KEYS_NAV, 0.5),
     "compact": (_KEYS_FUNCTION + _KEYS_MAIN + _KEYS_ARROWS_COMPACT, 0.15),
     "sixty": (_KEYS_MAIN, 0.0),
@@ -531,7 +635,15 @@ def _keyboard(rng: np.random.Generator) -> Parts:
         parts = [_prism(outline, 0.0, hb)]
     else:  # chamfered top edges
         c = _u(rng, 0.002, 0.004)
-        parts = [_loft([(outline, 0.0), (outline, hb - c), (_rounded_rect(w - 2 * c, d - 2 * c, max(corner - c, 0.001)), hb)])]
+        parts = [
+            _loft(
+                [
+                    (outline, 0.0),
+                    (outline, hb - c),
+                    (_rounded_rect(w - 2 * c, d - 2 * c, max(corner - c, 0.001)), hb),
+                ]
+            )
+        ]
     x0, y0 = -w / 2 + side, d / 2 - back
     for row, x, bw, bh in blocks:
         ry = (row - first_row) + (fgap if row >= 1 and first_row == 0 else 0.0)
@@ -543,7 +655,9 @@ def _keyboard(rng: np.random.Generator) -> Parts:
         parts.append(_loft([(foot, hb - FUSE), (top, hb + rise)]))
     if layout == "full" and _coin(rng, 0.6):  # a volume knob over the numpad's indicator area
         r = _u(rng, 0.006, 0.009)
-        parts.append(_frustum(r, r, hb - FUSE, hb + rise, SMALL_ROUND, (x0 + 20.5 * u, y0 - 0.5 * u)))
+        parts.append(
+            _frustum(r, r, hb - FUSE, hb + rise, SMALL_ROUND, (x0 + 20.5 * u, y0 - 0.5 * u))
+        )
     if frame:  # a raised bezel around the keys, 1-3 mm away from them
         fg, fw, fh = _u(rng, 0.001, 0.003), _u(rng, 0.003, 0.006), rise * _u(rng, 0.4, 0.8)
         ow, od = kw + 2 * (fg + fw), kd + 2 * (fg + fw)
@@ -551,13 +665,32 @@ def _keyboard(rng: np.random.Generator) -> Parts:
         for sy in (-1, 1):
             parts.append(_box((ow, fw, fh + FUSE), (cxk, cyk + sy * (od - fw) / 2, hb + fh / 2)))
         for sx in (-1, 1):
-            parts.append(_box((fw, od - 2 * fw + FUSE, fh + FUSE), (cxk + sx * (ow - fw) / 2, cyk, hb + fh / 2)))
+            parts.append(
+                _box(
+                    (fw, od - 2 * fw + FUSE, fh + FUSE),
+                    (cxk + sx * (ow - fw) / 2, cyk, hb + fh / 2),
+                )
+            )
     if wrist:
         wh = hb * _u(rng, 0.6, 0.95)
-        parts.append(_prism(_rounded_rect(w * _u(rng, 0.85, 1.0), wrist_d + 0.004, 0.01, 4, (0.0, -d / 2 - wrist_d / 2 + 0.002)), 0.0, wh))
+        parts.append(
+            _prism(
+                _rounded_rect(
+                    w * _u(rng, 0.85, 1.0),
+                    wrist_d + 0.004,
+                    0.01,
+                    4,
+                    (0.0, -d / 2 - wrist_d / 2 + 0.002),
+                ),
+                0.0,
+                wh,
+            )
+        )
     if tilt > 0.0:  # flip-out feet at the back raise it; it pivots on its front bottom edge
         front_y = -d / 2 - wrist_d
-        parts = _transform(parts, trimesh.transformations.rotation_matrix(tilt, [1, 0, 0], [0, front_y, 0]))
+        parts = _transform(
+            parts, trimesh.transformations.rotation_matrix(tilt, [1, 0, 0], [0, front_y, 0])
+        )
         fy = d / 2 - 0.012
         z_top = (fy - front_y) * math.sin(tilt) + 0.002
         fx = w / 2 - _u(rng, 0.02, 0.05)
@@ -589,7 +722,9 @@ def _slate(
     elif edge == "round":
         e = body_t * _u(rng, 0.2, 0.35)
         inner = _rounded_rect(length - 2 * e, width - 2 * e, max(corner - e, 0.001), 6)
-        body = _loft([(inner, z0), (outline, z0 + e), (outline, z0 + body_t - e), (inner, z0 + body_t)])
+        body = _loft(
+            [(inner, z0), (outline, z0 + e), (outline, z0 + body_t - e), (inner, z0 + body_t)]
+        )
     else:
         e = body_t * _u(rng, 0.25, 0.45)
         inner = _rounded_rect(length - 2 * e, width - 2 * e, max(corner - e, 0.001), 6)
@@ -615,7 +750,19 @@ def _slate(
         for k in range(n_lens):
             ang = 2 * np.pi * k / n_lens + 0.6
             off = 0.0 if n_lens == 1 else s * 0.22
-            parts.append(_frustum(s * 0.16, s * 0.15, top, top + hb, SMALL_ROUND, (cx + off * math.cos(ang), cy + off * math.sin(ang) * (0.55 if kind == "dual" else 1))))
+            parts.append(
+                _frustum(
+                    s * 0.16,
+                    s * 0.15,
+                    top,
+                    top + hb,
+                    SMALL_ROUND,
+                    (
+                        cx + off * math.cos(ang),
+                        cy + off * math.sin(ang) * (0.55 if kind == "dual" else 1),
+                    ),
+                )
+            )
     elif kind == "strip":  # a bar across the width, as on some phones
         bar = _rounded_rect(s * 0.7, width - 2 * m, s * 0.3, 5, (cx, 0.0))
         parts.append(_prism(bar, top - FUSE, top + hb))
@@ -629,20 +776,44 @@ def _slate(
     elif case == "lip":  # a case rim standing 0.6 mm proud of the screen side
         lw = 0.0025
         for sy in (-1, 1):
-            parts.append(_box((length - 2 * corner, lw, z0 + body_t * 0.5), (0.0, sy * (width / 2 - lw / 2), (z0 + body_t * 0.5) / 2)))
+            parts.append(
+                _box(
+                    (length - 2 * corner, lw, z0 + body_t * 0.5),
+                    (0.0, sy * (width / 2 - lw / 2), (z0 + body_t * 0.5) / 2),
+                )
+            )
         for sx in (-1, 1):
-            parts.append(_box((lw, width - 2 * corner, z0 + body_t * 0.5), (sx * (length / 2 - lw / 2), 0.0, (z0 + body_t * 0.5) / 2)))
+            parts.append(
+                _box(
+                    (lw, width - 2 * corner, z0 + body_t * 0.5),
+                    (sx * (length / 2 - lw / 2), 0.0, (z0 + body_t * 0.5) / 2),
+                )
+            )
     if _coin(rng, 0.6):  # side buttons, flush with the thickness
         bl = _u(rng, 0.008, 0.03)
         for k in range(int(rng.integers(1, 3))):
-            parts.append(_box((bl, 0.0012, body_t * 0.4), (length * (0.15 + 0.15 * k), width / 2, z0 + body_t / 2)))
+            parts.append(
+                _box(
+                    (bl, 0.0012, body_t * 0.4),
+                    (length * (0.15 + 0.15 * k), width / 2, z0 + body_t / 2),
+                )
+            )
     return parts
+
+
+def _thickness_for_mass(
+    mass: float, density: float, area: float, bounds: tuple[float, float]
+) -> float:
+    """Slab thickness that gives a flat device of plan ``area`` about ``mass`` (clipped)."""
+    return float(np.clip(mass / (density * area * 0.95), *bounds))
 
 
 def _tablet(rng: np.random.Generator) -> Parts:
     length = _u(rng, 0.19, 0.285)
     width = float(np.clip(length * _u(rng, 0.66, 0.76), 0.13, 0.21))
-    body_t = _u(rng, 0.0055, 0.0085)
+    body_t = _thickness_for_mass(
+        _u(rng, 0.33, 0.66), TABLET_DENSITY, length * width, (0.0055, 0.0085)
+    )
     return _slate(rng, length, width, body_t, _u(rng, 0.008, 0.025), (0.004, 0.014), (0.012, 0.03))
 
 
@@ -654,7 +825,9 @@ def _tablet(rng: np.random.Generator) -> Parts:
 def _phone(rng: np.random.Generator) -> Parts:
     length = _u(rng, 0.13, 0.17)
     width = length * _u(rng, 0.46, 0.52)
-    body_t = _u(rng, 0.007, 0.0088)
+    body_t = _thickness_for_mass(
+        _u(rng, 0.14, 0.235), PHONE_DENSITY, length * width, (0.007, 0.0088)
+    )
     return _slate(rng, length, width, body_t, _u(rng, 0.005, 0.014), (0.001, 0.004), (0.012, 0.035))
 
 
@@ -680,7 +853,11 @@ def _pliers(rng: np.random.Generator) -> Parts:
     hw0, hw1 = _u(rng, 0.004, 0.006), _u(rng, 0.005, 0.008)
     parts: Parts = []
     for side in (-1, 1):
-        line = [(-jr * 0.3, side * 0.003), (-jr - 0.45 * hl, side * (0.5 * spread + bow)), (-jr - hl, side * spread)]
+        line = [
+            (-jr * 0.3, side * 0.003),
+            (-jr - 0.45 * hl, side * (0.5 * spread + bow)),
+            (-jr - hl, side * spread),
+        ]
         hws = (hw0, 0.5 * (hw0 + hw1), hw1)
         for k in range(2):
             parts.append(_rod(line[k], line[k + 1], hws[k], hws[k + 1], 0.0, ts, 0.0015))
@@ -691,21 +868,65 @@ def _pliers(rng: np.random.Generator) -> Parts:
             parts.append(_rod(line[1], line[2], hws[1] + gh, hws[2] + gh, 0.0, tg, 0.002))
             parts.append(_frustum(hws[2] + gh, hws[2] + gh, 0.0, tg, SMALL_ROUND, line[2]))
             if stops:  # a finger stop at the front of the grip
-                parts.append(_rod(g0, g0 + (np.array(line[1]) - g0) * 0.2, hws[1] + gh + 0.0025, hws[1] + gh + 0.0025, 0.0, tg, 0.002))
+                parts.append(
+                    _rod(
+                        g0,
+                        g0 + (np.array(line[1]) - g0) * 0.2,
+                        hws[1] + gh + 0.0025,
+                        hws[1] + gh + 0.0025,
+                        0.0,
+                        tg,
+                        0.002,
+                    )
+                )
     if _coin(rng, 0.3):  # leaf spring between the handles, lying flat
         a, b = np.array([-jr - 0.15 * hl, 0.0]), np.array([-jr - 0.4 * hl, 0.0])
-        parts.append(_rod(a + [0.0, -(0.25 * spread + 0.004)], a + [0.0, 0.25 * spread + 0.004], 0.0015, 0.0015, 0.0, ts * 0.5))
-        parts.append(_rod(b + [0.0, -(0.5 * spread + bow)], b + [0.0, 0.5 * spread + bow], 0.0015, 0.0015, 0.0, ts * 0.5))
+        parts.append(
+            _rod(
+                a + [0.0, -(0.25 * spread + 0.004)],
+                a + [0.0, 0.25 * spread + 0.004],
+                0.0015,
+                0.0015,
+                0.0,
+                ts * 0.5,
+            )
+        )
+        parts.append(
+            _rod(
+                b + [0.0, -(0.5 * spread + bow)],
+                b + [0.0, 0.5 * spread + bow],
+                0.0015,
+                0.0015,
+                0.0,
+                ts * 0.5,
+            )
+        )
     if _coin(rng, 0.4):  # slip joint: an elongated pivot plate
         parts.append(_prism(_rounded_rect(2.4 * jr, 2 * jr, jr * 0.99, 6), 0.0, ts))
     else:
         parts.append(_frustum(jr, jr, 0.0, ts, ROUND))
     rivet_r = _u(rng, 0.003, 0.005)
-    parts.append(_frustum(rivet_r, rivet_r * 0.9, 0.0, min(FLAT_MAX_HEIGHT, ts + _u(rng, 0.0005, 0.0012)), SMALL_ROUND))
+    parts.append(
+        _frustum(
+            rivet_r,
+            rivet_r * 0.9,
+            0.0,
+            min(FLAT_MAX_HEIGHT, ts + _u(rng, 0.0005, 0.0012)),
+            SMALL_ROUND,
+        )
+    )
     opening = math.radians(_u(rng, 0.0, 6.0)) if _coin(rng, 0.5) else 0.0
     tip_t = ts * _u(rng, 0.6, 0.85)
     for side in (-1, 1):  # each jaw half, y >= 0 or y <= 0, meeting at the centre line
-        plan = np.array([[-jr * 0.5, -side * FUSE], [jaw_len, -side * FUSE], [jaw_len, side * tip_hw], [jaw_len * 0.25, side * root_hw], [-jr * 0.5, side * root_hw]])
+        plan = np.array(
+            [
+                [-jr * 0.5, -side * FUSE],
+                [jaw_len, -side * FUSE],
+                [jaw_len, side * tip_hw],
+                [jaw_len * 0.25, side * root_hw],
+                [-jr * 0.5, side * root_hw],
+            ]
+        )
         if jaw == "diagonal":  # cutting edges angled across the tip
             plan[2] = [jaw_len - 0.4 * tip_hw, side * tip_hw]
         z_top = ts + (tip_t - ts) * np.clip(plan[:, 0] / jaw_len, 0.0, 1.0)
@@ -729,7 +950,12 @@ def _switch(rng: np.random.Generator) -> Parts:
     tp = _u(rng, 0.003, 0.0055)
     bevel = _u(rng, 0.001, 0.004)
     corner = _u(rng, 0.001, 0.01)
-    plate = _loft([(_rounded_rect(w, h, corner), 0.0), (_rounded_rect(w - 2 * bevel, h - 2 * bevel, max(corner - bevel, 0.0005)), tp)])
+    plate = _loft(
+        [
+            (_rounded_rect(w, h, corner), 0.0),
+            (_rounded_rect(w - 2 * bevel, h - 2 * bevel, max(corner - bevel, 0.0005)), tp),
+        ]
+    )
     parts = [plate]
     top_room = FLAT_MAX_HEIGHT - tp
     for g in range(gangs):
@@ -739,8 +965,17 @@ def _switch(rng: np.random.Generator) -> Parts:
             parts.append(_box((0.011, 0.025, 0.0012 + FUSE), (cx, 0.0, tp + 0.0006)))
             lever_h = min(top_room, _u(rng, 0.003, 0.005))
             up = _pick(rng, (-1, 1))
-            lever = np.array([[-0.0035, -0.004], [0.0035, -0.004], [0.003, 0.004 + up * 0.004], [-0.003, 0.004 + up * 0.004]])
-            parts.append(_loft([(lever * [1, 1], tp), (lever * [0.8, 1.0] + [0, up * 0.002], tp + lever_h)]))
+            lever = np.array(
+                [
+                    [-0.0035, -0.004],
+                    [0.0035, -0.004],
+                    [0.003, 0.004 + up * 0.004],
+                    [-0.003, 0.004 + up * 0.004],
+                ]
+            )
+            parts.append(
+                _loft([(lever * [1, 1], tp), (lever * [0.8, 1.0] + [0, up * 0.002], tp + lever_h)])
+            )
         else:
             n = 1 if kind == "rocker" else 2
             rw = (_u(rng, 0.031, 0.034) if style == "us" else _u(rng, 0.048, 0.055)) / n
@@ -755,7 +990,9 @@ def _switch(rng: np.random.Generator) -> Parts:
         if style == "us" or _coin(rng, 0.3):  # plate screws above and below the switch
             sy = h / 2 - _u(rng, 0.01, 0.014)
             for s in (-1, 1):
-                parts.append(_frustum(0.003, 0.0026, tp - FUSE, tp + 0.0007, SMALL_ROUND, (cx, s * sy)))
+                parts.append(
+                    _frustum(0.003, 0.0026, tp - FUSE, tp + 0.0007, SMALL_ROUND, (cx, s * sy))
+                )
     return parts
 
 
@@ -763,9 +1000,21 @@ def _frame_bars(lx: float, ly: float, fw: float, z0: float, z1: float, bevel: fl
     """Four mitred frame bars around an lx x ly rectangle, fw wide, inner top edge bevelled."""
     parts = []
     e = 2 * FUSE  # each bar runs a little past its mitre so the corners fuse
-    for ang, half_len, half_w in ((0.0, lx / 2, ly / 2), (np.pi / 2, ly / 2, lx / 2), (np.pi, lx / 2, ly / 2), (1.5 * np.pi, ly / 2, lx / 2)):
+    for ang, half_len, half_w in (
+        (0.0, lx / 2, ly / 2),
+        (np.pi / 2, ly / 2, lx / 2),
+        (np.pi, lx / 2, ly / 2),
+        (1.5 * np.pi, ly / 2, lx / 2),
+    ):
         # bar along +x' at y' = half_w (outer edge) .. half_w - fw (inner edge)
-        bottom = np.array([[-half_len - e, half_w], [half_len + e, half_w], [half_len - fw + e, half_w - fw], [-half_len + fw - e, half_w - fw]])
+        bottom = np.array(
+            [
+                [-half_len - e, half_w],
+                [half_len + e, half_w],
+                [half_len - fw + e, half_w - fw],
+                [-half_len + fw - e, half_w - fw],
+            ]
+        )
         top = bottom.copy()
         top[2:, 1] += bevel
         top[2, 0] -= bevel
@@ -791,13 +1040,24 @@ def _window(rng: np.random.Generator) -> Parts:
     else:  # butt joints: stiles run full length, rails between them
         parts = [_box((fw, ly, tf), (s * (lx - fw) / 2, 0.0, tf / 2)) for s in (-1, 1)]
         rail = fw * _u(rng, 1.0, 1.5)
-        parts += [_box((lx - 2 * fw + 2 * FUSE, rail, tf), (0.0, s * (ly - rail) / 2, tf / 2)) for s in (-1, 1)]
+        parts += [
+            _box((lx - 2 * fw + 2 * FUSE, rail, tf), (0.0, s * (ly - rail) / 2, tf / 2))
+            for s in (-1, 1)
+        ]
     rebate = _u(rng, 0.004, min(0.008, fw * 0.6))
-    parts.append(_box((lx - 2 * fw + 2 * rebate, ly - 2 * fw + 2 * rebate, tp), (0.0, 0.0, zp + tp / 2)))
+    parts.append(
+        _box((lx - 2 * fw + 2 * rebate, ly - 2 * fw + 2 * rebate, tp), (0.0, 0.0, zp + tp / 2))
+    )
     pattern = _pick(rng, ("none", "cross", "grid", "rail", "bars"))
     mw = _u(rng, 0.008, 0.02)
     tm = _u(rng, max(tp + 0.001, 0.004), tf)
-    nx, ny = {"none": (0, 0), "cross": (1, 1), "grid": (int(rng.integers(2, 4)), int(rng.integers(1, 3))), "rail": (0, 1), "bars": (int(rng.integers(2, 5)), 0)}[pattern]
+    nx, ny = {
+        "none": (0, 0),
+        "cross": (1, 1),
+        "grid": (int(rng.integers(2, 4)), int(rng.integers(1, 3))),
+        "rail": (0, 1),
+        "bars": (int(rng.integers(2, 5)), 0),
+    }[pattern]
     ix, iy = lx - 2 * fw, ly - 2 * fw
     for k in range(nx):  # vertical bars (along y)
         x = -ix / 2 + ix * (k + 1) / (nx + 1)
@@ -805,10 +1065,20 @@ def _window(rng: np.random.Generator) -> Parts:
     for k in range(ny):
         y = -iy / 2 + iy * (k + 1) / (ny + 1)
         width = mw * (2.5 if pattern == "rail" else 1.0)
-        parts.append(_box((ix + 2 * FUSE, width, tm if pattern != "rail" else tf), (0.0, y, (tm if pattern != "rail" else tf) / 2)))
+        parts.append(
+            _box(
+                (ix + 2 * FUSE, width, tm if pattern != "rail" else tf),
+                (0.0, y, (tm if pattern != "rail" else tf) / 2),
+            )
+        )
     if latch:  # a flat sash latch on the frame
         lh = _u(rng, 0.001, FLAT_MAX_HEIGHT - tf)
-        parts.append(_box((_u(rng, 0.025, 0.045), min(fw * 0.8, 0.015), lh + FUSE), (0.0, -ly / 2 + fw / 2, tf + lh / 2)))
+        parts.append(
+            _box(
+                (_u(rng, 0.025, 0.045), min(fw * 0.8, 0.015), lh + FUSE),
+                (0.0, -ly / 2 + fw / 2, tf + lh / 2),
+            )
+        )
     return parts
 
 
@@ -839,7 +1109,10 @@ def _mug(rng: np.random.Generator) -> Parts:
     r = _u(rng, 0.031, EASY_MAX_RADIUS)
     profile = [(f * h, s * r) for f, s in shape]
     if _coin(rng, 0.5):  # foot ring
-        profile = [(0.0, profile[0][1] * _u(rng, 0.84, 0.92)), (_u(rng, 0.003, 0.006), profile[0][1])] + profile[1:]
+        profile = [
+            (0.0, profile[0][1] * _u(rng, 0.84, 0.92)),
+            (_u(rng, 0.003, 0.006), profile[0][1]),
+        ] + profile[1:]
     if _coin(rng, 0.4):  # rolled lip
         top = profile[-1][1]
         profile = profile[:-1] + [(h - 0.004, top), (h - 0.004, top + 0.0012), (h, top + 0.0012)]
@@ -858,13 +1131,29 @@ def _mug(rng: np.random.Generator) -> Parts:
     if handle == "square":
         xo = xa + reach
         for z in (zc - span / 2, zc + span / 2):
-            parts.append(_box((reach + hw / 2 + 0.003, ty, hw), (xa + (reach + hw / 2 - 0.003) / 2 + 0.003, 0.0, z)))
+            parts.append(
+                _box(
+                    (reach + hw / 2 + 0.003, ty, hw),
+                    (xa + (reach + hw / 2 - 0.003) / 2 + 0.003, 0.0, z),
+                )
+            )
         parts.append(_box((hw, ty, span + hw), (xo, 0.0, zc)))
     else:
         p, segments = {"round": (2.0, 7), "d": (3.5, 6), "ear": (2.0, 5)}[handle]
-        parts += _arc_band((xa, zc), (reach, span / 2), hw, (-ty / 2, ty / 2), (-np.pi / 2, np.pi / 2), segments, "xz", p)
+        parts += _arc_band(
+            (xa, zc),
+            (reach, span / 2),
+            hw,
+            (-ty / 2, ty / 2),
+            (-np.pi / 2, np.pi / 2),
+            segments,
+            "xz",
+            p,
+        )
     if _coin(rng, 0.35):  # thumb rest on top of the handle
-        parts.append(_box((0.012, ty * 0.9, 0.004), (xa + 0.008, 0.0, zc + span / 2 + hw / 2 + 0.0015)))
+        parts.append(
+            _box((0.012, ty * 0.9, 0.004), (xa + 0.008, 0.0, zc + span / 2 + hw / 2 + 0.0015))
+        )
     return parts
 
 
@@ -873,7 +1162,7 @@ def _bottle(rng: np.random.Generator) -> Parts:
     section = _pick(rng, ("round", "square", "oval"))
     unit = {
         "round": _circle(),
-        "square": _rounded_rect(2.0, 2.0, _u(rng, 0.3, 0.7), 5) * 0.95,
+        "square": _rounded_rect(2.0, 2.0, _u(rng, 0.3, 0.7), 5),
         "oval": _ellipse(1.0, _u(rng, 0.6, 0.8), ROUND),
     }[section]
     r = _u(rng, 0.025, EASY_MAX_RADIUS)
@@ -939,9 +1228,16 @@ def _can(rng: np.random.Generator) -> Parts:
         parts = _revolve(profile, _circle())
         parts.append(_frustum(rn + 0.0015, rn + 0.0015, h - cap_h, h, 20))
         return parts
-    profile = [(0.0, r * _u(rng, 0.72, 0.85)), (foot, r), (h - neck, r), (h - 0.0025, rn), (h - 0.0025, rn * 1.03), (h, rn * 1.03)]
+    profile = [
+        (0.0, r * _u(rng, 0.72, 0.85)),
+        (foot, r),
+        (h - neck, r),
+        (h - 0.0025, rn),
+        (h - 0.0025, rn * 1.03),
+        (h, rn * 1.03),
+    ]
     parts = _revolve(profile, _circle())
-    for k in range(int(rng.integers(0, 3))):  # embossed beads round the body
+    for _ in range(int(rng.integers(0, 3))):  # embossed beads round the body
         z = foot + (h - neck - foot) * _u(rng, 0.1, 0.9)
         parts.append(_frustum(r + 0.0005, r + 0.0005, z - 0.0015, z + 0.0015))
     if _coin(rng, 0.6):  # pull tab
@@ -968,16 +1264,24 @@ def _box_carton(rng: np.random.Generator) -> Parts:
         return [body(h)]
     if top == "lid":  # telescoping lid over the top
         lid_h, lip = _u(rng, 0.015, 0.035), _u(rng, 0.001, 0.002)
-        lid = _rounded_rect(b + 2 * lip, a + 2 * lip, cut + lip if cut else 0.0, 4 if edge == "rounded" else 2)
+        lid = _rounded_rect(
+            b + 2 * lip, a + 2 * lip, cut + lip if cut else 0.0, 4 if edge == "rounded" else 2
+        )
         return [body(h - lid_h + FUSE), _prism(lid, h - lid_h, h)]
     if top == "gable":  # milk-carton roof and sealing fin
         fin, roof = _u(rng, 0.007, 0.012), _u(rng, 0.02, 0.035)
         zb = h - roof - fin
         ridge = np.array([[-b / 2, -0.0015], [b / 2, -0.0015], [b / 2, 0.0015], [-b / 2, 0.0015]])
-        return [body(zb + FUSE), _loft([(outline, zb), (ridge, zb + roof)]), _box((b, 0.004, fin + FUSE), (0.0, 0.0, h - fin / 2 - FUSE / 2))]
+        return [
+            body(zb + FUSE),
+            _loft([(outline, zb), (ridge, zb + roof)]),
+            _box((b, 0.004, fin + FUSE), (0.0, 0.0, h - fin / 2 - FUSE / 2)),
+        ]
     if top == "bevel":
         inset, zb = _u(rng, 0.004, 0.01), h * _u(rng, 0.75, 0.9)
-        inner = _rounded_rect(b - 2 * inset, a - 2 * inset, max(cut - inset, 0.0), 4 if edge == "rounded" else 2)
+        inner = _rounded_rect(
+            b - 2 * inset, a - 2 * inset, max(cut - inset, 0.0), 4 if edge == "rounded" else 2
+        )
         return [_loft([(outline, 0.0), (outline, zb), (inner, h)])]
     if top == "handle":  # carry handle: two uprights and a grip bar over the top
         hh, hw = _u(rng, 0.015, 0.03), _u(rng, 0.035, min(0.07, b - 0.01))
@@ -989,11 +1293,16 @@ def _box_carton(rng: np.random.Generator) -> Parts:
             _box((hw + 0.006, 0.004, 0.008), (0.0, 0.0, h - 0.004)),
         ]
     ft = _u(rng, 0.008, 0.018)  # tuck-end top: the flap's tongue stands up at the back edge
-    return [body(h - ft), _box((b * _u(rng, 0.6, 0.9), 0.002, ft + FUSE), (0.0, a / 2 - 0.001 - cut * 0.3, h - ft / 2))]
+    return [
+        body(h - ft),
+        _box(
+            (b * _u(rng, 0.6, 0.9), 0.002, ft + FUSE), (0.0, a / 2 - 0.001 - cut * 0.3, h - ft / 2)
+        ),
+    ]
 
 
 def _jar(rng: np.random.Generator) -> Parts:
-    """Jar with a lid: mason (shoulder, neck, band), straight, hexagonal, round-shouldered, squat."""
+    """Jar with a lid: mason (shoulder, neck), straight, hexagonal, round-shouldered, squat."""
     style = _pick(rng, ("mason", "straight", "hex", "round", "squat"))
     lid_gap = 0.0015  # a lid overhangs its neck by this much
     if style == "squat":
@@ -1017,7 +1326,25 @@ def _jar(rng: np.random.Generator) -> Parts:
         lid_r = (r * (0.87 if style == "hex" else 1.0)) + (0.0 if style == "hex" else lid_gap)
     parts = _revolve(prof, unit)
     lid = _pick(rng, ("flat", "domed", "knob", "dipper", "clamp"))
-    parts.append(_frustum(lid_r, lid_r, zl, h - (0.004 if lid != "flat" else 0.0), _pick(rng, (ROUND, 24, 36))))
+    lid_top = h - 0.004 if lid in ("domed", "knob") else h
+    parts.append(_frustum(lid_r, lid_r, zl, lid_top, _pick(rng, (ROUND, 24, 36))))
+    if lid_r <= EASY_MAX_RADIUS - 0.001 and _coin(rng, 0.4):  # knurled lid rim
+        k = int(rng.integers(8, 13))
+        for i in range(k):
+            a = 2 * np.pi * i / k
+            c = (lid_r * math.cos(a), lid_r * math.sin(a), (zl + lid_top) / 2)
+            rib = _box((0.0016, 0.003, lid_top - zl - 0.002))
+            rib.apply_transform(trimesh.transformations.rotation_matrix(a, [0, 0, 1]))
+            rib.apply_translation(c)
+            parts.append(rib)
+    if _coin(rng, 0.35):  # embossed label panel on the side
+        zp = zl * _u(rng, 0.3, 0.5)
+        parts.append(
+            _box(
+                (0.002, r * 0.9, zl * 0.35),
+                (r * (0.85 if style == "hex" else 1.0) - 0.0005, 0.0, zp),
+            )
+        )
     if lid == "domed":
         parts.append(_frustum(lid_r * 0.97, lid_r * 0.75, h - 0.004 - FUSE, h))
     elif lid == "dipper":  # honey dipper through the lid
@@ -1025,7 +1352,12 @@ def _jar(rng: np.random.Generator) -> Parts:
         parts.append(_frustum(sr, sr, h - FUSE, h + _u(rng, 0.02, 0.04), 12))
         parts.append(_frustum(sr * 2.2, sr * 2.2, h - FUSE, h + 0.003, 12, (0.0, 0.0)))
     elif lid == "clamp":  # clip-top: wire clamp down the side and a hinge at the back
-        parts.append(_box((0.004, 0.01, lid_h + 0.012), (lid_r - 0.002, 0.0, zl - 0.006 + (lid_h + 0.012) / 2 - 0.006)))
+        parts.append(
+            _box(
+                (0.004, 0.01, lid_h + 0.012),
+                (lid_r - 0.002, 0.0, zl - 0.006 + (lid_h + 0.012) / 2 - 0.006),
+            )
+        )
         parts.append(_box((0.005, 0.014, 0.006), (-lid_r + 0.0025, 0.0, zl)))
     elif lid == "knob":
         kr = _u(rng, 0.006, 0.01)
@@ -1047,14 +1379,19 @@ def _cup(rng: np.random.Generator) -> Parts:
     rt = _u(rng, rb + 0.006, 0.043) if style != "tumbler" else rb + _u(rng, 0.002, 0.006)
     z_band = 0.048  # the graspable band ends here; keep it narrow enough
     rt = min(rt, rb + (EASY_MAX_RADIUS - rb) * h / z_band)
-    unit = _ellipse(1.0, 1.0, int(rng.integers(8, 13)), phase=0.2) if style == "faceted" else _circle()
+    unit = (
+        _ellipse(1.0, 1.0, int(rng.integers(8, 13)), phase=0.2) if style == "faceted" else _circle()
+    )
     z0 = 0.0
     parts: Parts = []
     if style == "stemmed":
         foot_r = _u(rng, 0.03, 0.036)
         stem_r = _u(rng, 0.006, 0.011)
         z0 = _u(rng, 0.025, 0.04)
-        parts += _revolve([(0.0, foot_r), (0.004, foot_r * 0.9), (0.007, stem_r), (z0, stem_r)], _circle(SMALL_ROUND))
+        parts += _revolve(
+            [(0.0, foot_r), (0.004, foot_r * 0.9), (0.007, stem_r), (z0, stem_r)],
+            _circle(SMALL_ROUND),
+        )
         h = max(h, z0 + 0.06)
         rb = rb * 0.6
         parts += _revolve([(z0 - FUSE, rb), (h, rt)], unit)
@@ -1063,6 +1400,7 @@ def _cup(rng: np.random.Generator) -> Parts:
         parts += _revolve([(0.0, rb * 0.93), (0.006, rb), (h, rt)], unit)
     else:
         parts += _revolve([(0.0, rb), (h, rt)], unit)
+
     def r_at(z: float) -> float:
         return rb + (rt - rb) * z / h
 
@@ -1083,7 +1421,8 @@ def _cup(rng: np.random.Generator) -> Parts:
         dome = _u(rng, 0.004, 0.012)
         parts.append(_frustum(lt * 0.92, lt * _u(rng, 0.5, 0.75), h + lh - FUSE, h + lh + dome))
         if _coin(rng, 0.5):  # a straw standing out of the lid
-            parts.append(_frustum(0.003, 0.003, h, h + lh + dome + _u(rng, 0.03, 0.06), 10, (lt * 0.3, 0.0)))
+            straw = min(_u(rng, 0.03, 0.06), CUP_MAX_HEIGHT - (h + lh + dome))
+            parts.append(_frustum(0.003, 0.003, h, h + lh + dome + straw, 10, (lt * 0.3, 0.0)))
         else:  # sip opening bump
             parts.append(_box((0.012, 0.008, 0.005), (lt * 0.6, 0.0, h + lh + 0.002)))
     return parts
@@ -1104,15 +1443,30 @@ def _vase(rng: np.random.Generator) -> Parts:
     neck = _u(rng, 0.035, 0.06)
     if style == "cylinder":
         rb = _u(rng, 0.03, 0.05)
-        knots = [(0.0, rb * 0.95), (0.006, rb), (h * 0.75, rb), (h * 0.82, rn), (h - 0.01, rn), (h, rn * 1.4)]
+        knots = [
+            (0.0, rb * 0.95),
+            (0.006, rb),
+            (h * 0.75, rb),
+            (h * 0.82, rn),
+            (h - 0.01, rn),
+            (h, rn * 1.4),
+        ]
         neck = h - 0.01 - h * 0.82
     else:
         rf = _u(rng, 0.025, 0.042) if style != "bud" else _u(rng, 0.022, 0.03)
         rb = _u(rng, max(rf, 0.036 if style != "bud" else 0.026), r_max)
-        zb = h * {"amphora": _u(rng, 0.35, 0.5), "bud": _u(rng, 0.2, 0.35), "bulb": _u(rng, 0.3, 0.4), "gourd": 0.25}[style]
-        zn = max(zb + 0.03, h - neck - _u(rng, 0.008, 0.03))
-        neck = min(neck, h - zn - 0.008)
-        rl = rn * _u(rng, 1.1, 1.8)
+        zb = (
+            h
+            * {
+                "amphora": _u(rng, 0.35, 0.5),
+                "bud": _u(rng, 0.2, 0.35),
+                "bulb": _u(rng, 0.3, 0.4),
+                "gourd": 0.25,
+            }[style]
+        )
+        zn = max(zb + 0.03, h - neck - _u(rng, 0.012, 0.03))
+        neck = min(neck, h - zn - 0.012)
+        rl = rn * _u(rng, 1.1, 1.5)
         ctrl_z = [0.0, zb, zn, zn + neck, h]
         ctrl_r = [rf, rb, rn, rn, rl]
         if style == "gourd":  # a second, smaller bulb under the neck
@@ -1122,14 +1476,42 @@ def _vase(rng: np.random.Generator) -> Parts:
             ctrl_r = [min(v, EASY_MAX_RADIUS) for v in ctrl_r]
         from scipy.interpolate import PchipInterpolator
 
-        zs = np.unique(np.concatenate([np.linspace(0.0, zn, 7), [zn + neck, h]]))
+        zs = np.unique(
+            np.concatenate([np.linspace(0.0, zn, int(rng.integers(4, 8))), [zn + neck, h]])
+        )
         rs = PchipInterpolator(ctrl_z, ctrl_r)(zs)
         knots = list(zip(zs.tolist(), rs.tolist(), strict=True))
     # keep the mass realistic: shrink radii of a too voluminous vase
-    vol = sum(np.pi * (z1 - z0) * (r0 * r0 + r0 * r1 + r1 * r1) / 3 for (z0, r0), (z1, r1) in zip(knots[:-1], knots[1:], strict=True))
+    vol = sum(
+        np.pi * (z1 - z0) * (r0 * r0 + r0 * r1 + r1 * r1) / 3
+        for (z0, r0), (z1, r1) in zip(knots[:-1], knots[1:], strict=True)
+    )
     scale = min(1.0, math.sqrt(VASE_MAX_VOLUME / vol))
     knots = [(z, max(rr * scale, 0.012)) for z, rr in knots]
-    return _revolve(knots, unit)
+    parts = _revolve(knots, unit)
+    if _coin(rng, 0.4):  # foot ring
+        rf = knots[0][1]
+        parts.append(_loft([(unit * (rf + 0.002), 0.0), (unit * (rf + 0.002), 0.005)]))
+    if _coin(rng, 0.4):  # rolled lip
+        rl = knots[-1][1]
+        parts.append(_loft([(unit * (rl + 0.0015), h - 0.004), (unit * (rl + 0.0015), h)]))
+    if style in ("amphora", "bulb") and _coin(rng, 0.6):  # a pair of ear handles (along x)
+        zs, rs = zip(*knots, strict=True)
+        z_lo, z_hi = knots[-3][0] - 0.4 * (knots[-3][0] - knots[-4][0]), knots[-2][0] - 0.005
+        apothem = math.cos(math.pi / facets)  # the faceted body's faces face +-x
+        xa = min(float(np.interp(z_lo, zs, rs)), float(np.interp(z_hi, zs, rs))) * apothem - 0.002
+        reach, hw = _u(rng, 0.01, 0.018), _u(rng, 0.005, 0.008)
+        for sx in (-1, 1):
+            parts += _arc_band(
+                (sx * xa, (z_lo + z_hi) / 2),
+                (sx * reach, (z_hi - z_lo) / 2),
+                hw,
+                (-0.003, 0.003),
+                (-np.pi / 2, np.pi / 2),
+                4,
+                "xz",
+            )
+    return parts
 
 
 def _flashlight(rng: np.random.Generator) -> Parts:
@@ -1137,7 +1519,11 @@ def _flashlight(rng: np.random.Generator) -> Parts:
     length = _u(rng, 0.1, 0.25)
     rb = _u(rng, 0.0125, 0.0225)  # body radius
     head = _pick(rng, ("flared", "straight", "lantern"))
-    rh = {"flared": rb + _u(rng, 0.003, 0.008), "straight": rb + 0.0008, "lantern": min(0.03, rb + _u(rng, 0.008, 0.014))}[head]
+    rh = {
+        "flared": rb + _u(rng, 0.003, 0.008),
+        "straight": rb + 0.0008,
+        "lantern": min(0.0295, rb + _u(rng, 0.008, 0.014)),
+    }[head]
     hl = length * _u(rng, 0.18, 0.3)  # head length
     tl = _u(rng, 0.01, 0.02)  # tail cap length
     # profile along x (axis), as (x, r), tail at x = 0
@@ -1149,14 +1535,22 @@ def _flashlight(rng: np.random.Generator) -> Parts:
     parts = []
     for (x0, r0), (x1, r1) in zip(prof[:-1], prof[1:], strict=True):
         if x1 - x0 > 1e-5:
-            ring0, ring1 = _ellipse(r0, r0, ROUND), _ellipse(r1, r1, ROUND)
-            pts = np.vstack([np.column_stack([np.full(ROUND, x0), ring0]), np.column_stack([np.full(ROUND, x1 + FUSE), ring1])])
+            ring0, ring1 = (
+                _ellipse(r0, r0, ROUND, phase=FACET_DOWN),
+                _ellipse(r1, r1, ROUND, phase=FACET_DOWN),
+            )
+            pts = np.vstack(
+                [
+                    np.column_stack([np.full(ROUND, x0), ring0]),
+                    np.column_stack([np.full(ROUND, x1 + FUSE), ring1]),
+                ]
+            )
             parts.append(_hull(pts))
     n_rings = int(rng.integers(0, 4))
     for k in range(n_rings):  # grip rings
         x = tl + (length - hl - tl) * (k + 1) / (n_rings + 1)
-        parts.append(_cylinder(rb + 0.0008, 0.004, (x, 0.0, 0.0), "x"))
-    parts.append(_cylinder(rb + 0.0006, tl, (tl / 2, 0.0, 0.0), "x"))  # tail cap
+        parts.append(_cylinder(rb + 0.0008, 0.004, (x, 0.0, 0.0), "x", phase=FACET_DOWN))
+    parts.append(_cylinder(rb + 0.0006, tl, (tl / 2, 0.0, 0.0), "x", phase=FACET_DOWN))  # tail cap
     if _coin(rng, 0.5):  # pocket clip on top
         cl = _u(rng, 0.03, 0.05)
         parts.append(_box((cl, 0.008, 0.003), (tl + cl / 2, 0.0, rb + 0.0008)))
@@ -1164,22 +1558,31 @@ def _flashlight(rng: np.random.Generator) -> Parts:
         k = int(rng.integers(4, 7))
         for i in range(k):
             a = 2 * np.pi * i / k
-            parts.append(_box((0.004, 0.005, 0.004), (length + 0.0015, (rh - 0.002) * math.cos(a), (rh - 0.002) * math.sin(a))))
+            parts.append(
+                _box(
+                    (0.004, 0.005, 0.004),
+                    (length + 0.0015, (rh - 0.002) * math.cos(a), (rh - 0.002) * math.sin(a)),
+                )
+            )
     elif _coin(rng, 0.5):  # hexagonal anti-roll collar behind the head
         hx = length - hl - 0.006
         ring = _ellipse(rb + 0.004, rb + 0.004, 6)
-        parts.append(_hull(np.vstack([np.column_stack([np.full(6, hx), ring]), np.column_stack([np.full(6, hx + 0.008), ring])])))
+        parts.append(
+            _hull(
+                np.vstack(
+                    [
+                        np.column_stack([np.full(6, hx), ring]),
+                        np.column_stack([np.full(6, hx + 0.008), ring]),
+                    ]
+                )
+            )
+        )
     switch = _pick(rng, ("tail", "side", "none"))
     if switch == "tail":
         parts.append(_cylinder(rb * 0.45, 0.004, (-0.0015, 0.0, 0.0), "x", SMALL_ROUND))
     elif switch == "side":
         parts.append(_box((0.012, 0.008, 0.004), (length - hl - 0.01, 0.0, rb + 0.0005)))
-    # rest on the two lowest rims (head and tail): tilt about y by the support line's slope
-    xa, ra = prof[0][0], rb + 0.0006  # the tail cap is the widest part at the tail
-    xb, rbh = length, rh
-    slope = math.atan2(rbh - ra, xb - xa)
-    parts = _transform(parts, trimesh.transformations.rotation_matrix(-slope, [0, 1, 0], [xa, 0, 0]))
-    return _drop_to_table(parts)
+    return _drop_to_table(_settle_about_y(parts))
 
 
 def _block(rng: np.random.Generator) -> Parts:
@@ -1231,8 +1634,15 @@ def _block(rng: np.random.Generator) -> Parts:
     ]
     xs = rr * np.cos(np.linspace(np.pi, 0.0, 7))
     for xa, xb in zip(xs[:-1], xs[1:], strict=True):
-        za, zb = zc + math.sqrt(max(rr * rr - xa * xa, 0.0)), zc + math.sqrt(max(rr * rr - xb * xb, 0.0))
-        pts = [[x, y, z] for y in (-d / 2, d / 2) for x, z in ((xa - FUSE, za), (xb + FUSE, zb), (xa - FUSE, h), (xb + FUSE, h))]
+        za, zb = (
+            zc + math.sqrt(max(rr * rr - xa * xa, 0.0)),
+            zc + math.sqrt(max(rr * rr - xb * xb, 0.0)),
+        )
+        pts = [
+            [x, y, z]
+            for y in (-d / 2, d / 2)
+            for x, z in ((xa - FUSE, za), (xb + FUSE, zb), (xa - FUSE, h), (xb + FUSE, h))
+        ]
         parts.append(_hull(pts))
     return parts
 
@@ -1242,17 +1652,21 @@ def _block(rng: np.random.Generator) -> Parts:
 # --------------------------------------------------------------------------------------------
 
 LAPTOP_DENSITY = 1000.0
+TABLET_DENSITY = 1800.0
+PHONE_DENSITY = 2300.0
 KEYBOARD_DENSITY = 600.0
 #: Solid volume (m^3) above which a vase's radii are scaled down (keeps it under 0.6 kg).
 VASE_MAX_VOLUME = 0.0014
+#: Tallest a cup may be, straw included (m).
+CUP_MAX_HEIGHT = 0.2
 
 _SPECS: tuple[tuple[str, bool, float, Generator, tuple[float, float, float], str], ...] = (
     ("hat", True, 45.0, _hat, (0.20, 0.35, 0.60), "baseball cap, crown on the table, visor out"),
     ("laptop", True, LAPTOP_DENSITY, _laptop, (0.55, 0.56, 0.60), "closed laptop lying flat"),
     ("scissors", True, 7800.0, _scissors, (0.80, 0.25, 0.25), "scissors lying flat"),
     ("keyboard", True, KEYBOARD_DENSITY, _keyboard, (0.18, 0.18, 0.20), "computer keyboard"),
-    ("tablet", True, 1800.0, _tablet, (0.25, 0.25, 0.28), "tablet lying screen down"),
-    ("phone", True, 2300.0, _phone, (0.12, 0.12, 0.14), "smartphone lying screen down"),
+    ("tablet", True, TABLET_DENSITY, _tablet, (0.25, 0.25, 0.28), "tablet lying screen down"),
+    ("phone", True, PHONE_DENSITY, _phone, (0.12, 0.12, 0.14), "smartphone lying screen down"),
     ("pliers", True, 5500.0, _pliers, (0.85, 0.20, 0.15), "pliers lying flat"),
     ("switch", True, 900.0, _switch, (0.92, 0.91, 0.86), "wall switch plate lying face up"),
     ("window", True, 1500.0, _window, (0.70, 0.85, 0.95), "small window sash lying flat"),
@@ -1268,4 +1682,8 @@ _SPECS: tuple[tuple[str, bool, float, Generator, tuple[float, float, float], str
 )
 
 for _name, _hard, _density, _gen, _color, _desc in _SPECS:
-    register(Category(name=_name, hard=_hard, density=_density, description=_desc, generate=_gen, color=_color))
+    register(
+        Category(
+            name=_name, hard=_hard, density=_density, description=_desc, generate=_gen, color=_color
+        )
+    )

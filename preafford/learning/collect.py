@@ -383,6 +383,7 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
         contacted=out.contacted,
         moved=float(np.linalg.norm(out.object_displacement)),
         rotation=out.rotation,
+        yaw_change=out.yaw_change,
         gripper_object_displacement=out.gripper_object_displacement,
         fell_off=out.flags.fell_off,
         gripper_collision=out.flags.gripper_collision,

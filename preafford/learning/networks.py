@@ -60,7 +60,13 @@ from dataclasses import asdict, dataclass, field, fields
 import torch
 from torch import Tensor, nn
 
-from preafford.learning.pointnet2 import Backbone, Hierarchy, PointNet2Config, index_points
+from preafford.learning.pointnet2 import (
+    Backbone,
+    Hierarchy,
+    PointNet2Config,
+    build_hierarchy,
+    index_points,
+)
 
 #: Push displacements are divided by this (m) on the network side: the mean push length
 #: of the data collection (preafford.sim.sampling.PUSH_LENGTH_MEAN).
@@ -427,6 +433,11 @@ class Module(nn.Module):
     @property
     def feature_dim(self) -> int:
         return self.config.backbone.out_channels
+
+    def build_hierarchy(self, xyz: Tensor) -> Hierarchy:
+        """The Hierarchy of (B, N, 3) clouds for this module's backbone. The other module
+        can reuse it when ``config.backbone.geometry`` is equal (the defaults are)."""
+        return build_hierarchy(xyz, self.config.backbone)
 
     def forward(self, xyz: Tensor, feats: Tensor | None, hierarchy: Hierarchy) -> Tensor:
         """Same as :meth:`features`."""

@@ -213,6 +213,12 @@ class PointNet2Config:
     def num_levels(self) -> int:
         return len(self.sa_points)
 
+    @property
+    def geometry(self) -> tuple:
+        """What a Hierarchy depends on. Backbones whose configs have equal ``geometry``
+        (the MLP widths may differ) can share one Hierarchy per cloud."""
+        return (self.sa_points, self.sa_radii, self.sa_neighbours, self.ball_query)
+
     def to_dict(self) -> dict:
         """Plain JSON-ready dict (tuples become lists)."""
         return asdict(self)
@@ -722,7 +728,8 @@ def build_hierarchy(
 
 def _norm_relu(x: Tensor, norm: nn.BatchNorm1d) -> Tensor:
     """Batch norm over the last (channel) axis of a channel-last tensor, then ReLU."""
-    return torch.relu(norm(x.reshape(-1, x.shape[-1])).view_as(x))
+    # In place: batch norm's backward does not need its output.
+    return torch.relu_(norm(x.reshape(-1, x.shape[-1]))).view_as(x)
 
 
 class _SharedMLP(nn.Module):
@@ -768,7 +775,9 @@ class SetAbstraction(nn.Module):
         pre = self.first(per_point)  # W [x_j, f_j] on the N points, before the gather
         centre = nn.functional.linear(centroids, self.first.weight[:, :3])  # W_x x_c
         grouped = index_points(pre, group_idx) - centre.unsqueeze(2)
-        return self.mlp(grouped).amax(dim=2)
+        # max (with indices) rather than amax: its backward is a scatter, 3x cheaper than
+        # amax's tie-splitting mask on CPU.
+        return self.mlp(grouped).max(dim=2).values
 
 
 class FeaturePropagation(nn.Module):
@@ -834,6 +843,11 @@ class Backbone(nn.Module):
         if hierarchy.batch_size != xyz.shape[0]:
             raise ValueError(
                 f"the Hierarchy has batch size {hierarchy.batch_size}, xyz {xyz.shape[0]}"
+            )
+        if hierarchy.device != xyz.device:
+            raise ValueError(
+                f"the Hierarchy is on {hierarchy.device} but xyz is on {xyz.device}; "
+                "use hierarchy.to(xyz.device)"
             )
         hierarchy.validate(xyz.shape[1])
         hierarchy.check_config(cfg)

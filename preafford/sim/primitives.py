@@ -92,6 +92,7 @@ class PushOutcome:
     contacted: bool  # the gripper touched the object
     object_displacement: tuple[float, float]  # xy motion of the object frame (m)
     rotation: float  # object rotation angle between before and after (rad)
+    yaw_change: float  # turn of the object about the vertical (rad, signed, wrapped)
     gripper_object_displacement: float  # |gripper travel after contact - object travel| (m)
     travel_after_contact: float  # how far the gripper moved after first contact (m)
     flags: Flags
@@ -164,6 +165,18 @@ def _rotation_angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Angle (rad) of the rotation between two (w, x, y, z) quaternions."""
     dot = abs(float(np.dot(q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1))))
     return 2.0 * math.acos(min(1.0, dot))
+
+
+def _yaw_change(before: ObjectState, after: ObjectState) -> float:
+    """Signed turn (rad) about the vertical of the object's relative rotation."""
+    r0 = Rotation.from_quat(np.roll(np.asarray(before.quat), -1))
+    r1 = Rotation.from_quat(np.roll(np.asarray(after.quat), -1))
+    rel = r1 * r0.inv()
+    x = rel.apply([1.0, 0.0, 0.0])
+    if math.hypot(x[0], x[1]) < 1e-6:  # turned onto its side about x: use y instead
+        y = rel.apply([0.0, 1.0, 0.0])
+        return math.atan2(-y[0], y[1])
+    return math.atan2(x[1], x[0])
 
 
 def _quat_wxyz(rot: Rotation) -> np.ndarray:
@@ -347,6 +360,7 @@ def push(
         contacted=contacted,
         object_displacement=(float(moved[0]), float(moved[1])),
         rotation=_rotation_angle(np.asarray(state.quat), np.asarray(after.quat)),
+        yaw_change=_yaw_change(state, after),
         gripper_object_displacement=go,
         travel_after_contact=float(traveled_after),
         flags=runner.flags,

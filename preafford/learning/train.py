@@ -1,0 +1,701 @@
+"""Relay training (paper section III-E): the grasp module first, then the pre-grasp module
+labelled by it.
+
+Grasp module (2), from grasp trials:
+  stage "critic": the shared backbone, C2 (binary cross-entropy on grasp success,
+  classes reweighted to the dataset's target success share) and P2 (the cVAE's geometric
+  loss + KL on the successful trials of each batch) train together;
+  stage "affordance": A2 on a frozen backbone, L1 to a_hat = the mean C2 score of
+  n proposals of P2 at the point (eq. for A_i).
+
+Relay: every pre-grasp trial is labelled with the grasp module's graspability c2_hat
+(eq. 3) of the observation before and after its push; the reward is
+``p * (c2_after - c2_before)`` with ``p = p_d * p_r * p_s`` (eq. 8):
+  p_d = exp(-|dx_go| / a): dx_go the gripper-object relative displacement, a = 0.15 m;
+  p_r = exp(-|dyaw| / b): the object's turn about the vertical, b = 1.0 rad. Tilting is
+        what slots and slopes are for, so only the in-plane spin is penalised;
+  p_s = 0 when the object fell off the table or the gripper hit the environment, else 1.
+A push is successful when it is safe and raises c2_hat by more than 0.4 (the paper's
+"more than 40 %", read as an absolute rise of the score: the score before is ~0 for a
+hard object, so a relative rise would be undefined).
+
+Pre-grasp module (1), from the labelled pre-grasp trials: stage "critic" trains the
+backbone, C1 (L1 to the reward) and P1 (cVAE on successful pushes); stage "affordance"
+trains A1 like A2.
+
+Augmentation: each batch is turned by a random angle about the vertical (points,
+normals and actions together). The network frame is object-centred and world-aligned,
+so a turn is a valid new scene; the PointNet++ hierarchy (FPS, ball query, 3-NN)
+depends only on distances and is reused unchanged.
+
+Validation is on held-out shapes (shape seeds with ``shape % 5 == 4`` never train).
+Checkpoints (safetensors + JSON) are written every ``checkpoint_every`` steps with the
+optimiser state; rerunning the same command resumes from the last one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from preafford.learning.checkpoint import load_module, save_module
+from preafford.learning.dataset import TrialStore
+from preafford.learning.networks import Module, ModuleConfig, input_features
+from preafford.learning.pointnet2 import Hierarchy, PointNet2Config, build_hierarchy, collate
+
+#: Shapes with shape % VAL_MODULO == VAL_REMAINDER are held out for validation.
+VAL_MODULO = 5
+VAL_REMAINDER = 4
+#: Scale a (m) of the displacement penalty p_d (the official code's 0.15).
+PENALTY_DISPLACEMENT_SCALE = 0.15
+#: Scale b (rad) of the rotation penalty p_r.
+PENALTY_ROTATION_SCALE = 1.0
+#: A push is successful when the graspability rises by more than this.
+PUSH_SUCCESS_RISE = 0.4
+#: A successful validation action is covered when one of 20 proposals lies within this
+#: geometric loss of it: 0.05 m for a push ((0.05 / 0.2)^2 in normalised units), 20
+#: degrees for a grasp (chordal 4 (1 - cos 20 deg)).
+COVERAGE_DISTANCE = {"push": (0.05 / 0.2) ** 2, "grasp": 4 * (1 - math.cos(math.radians(20)))}
+#: Affordance training: object and environment points sampled per observation.
+AFFORDANCE_OBJECT_POINTS = 48
+AFFORDANCE_ENV_POINTS = 16
+
+
+@dataclass(frozen=True)
+class GraspabilityConfig:
+    """How c2_hat (eq. 3) is computed: top n2 points by A2, m2 proposals of P2 each."""
+
+    #: n2: the points with the highest A2 scores that are evaluated.
+    top_points: int = 10
+    #: m2: proposals per point.
+    proposals: int = 10
+
+    def __post_init__(self) -> None:
+        if self.top_points < 1 or self.proposals < 1:
+            raise ValueError("GraspabilityConfig.top_points and proposals must be >= 1")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One module's training run."""
+
+    #: Module architecture (action space, backbone widths, heads).
+    module: ModuleConfig = field(default_factory=ModuleConfig)
+    #: Steps of the critic + proposal stage and of the affordance stage.
+    critic_steps: int = 1500
+    affordance_steps: int = 400
+    #: Observations per batch.
+    batch_size: int = 16
+    #: Adam learning rate and weight decay.
+    lr: float = 1e-3
+    weight_decay: float = 1e-5
+    #: Weight of the proposal loss next to the critic loss in the first stage.
+    proposal_weight: float = 1.0
+    #: Turn each batch by a random angle about the vertical.
+    rotate: bool = True
+    #: Write a checkpoint every this many steps (and at the end of each stage).
+    checkpoint_every: int = 200
+    #: Validate every this many steps of the first stage.
+    validate_every: int = 500
+    #: Seed of initialisation, batch order, augmentation and cVAE noise.
+    seed: int = 0
+    #: "cpu" or "cuda" (the same code either way).
+    device: str = "cpu"
+    #: Grasp module: the success share the critic's class weights aim at (paper: 0.25).
+    target_success_share: float = 0.25
+
+    def __post_init__(self) -> None:
+        if isinstance(self.module, dict):
+            object.__setattr__(self, "module", ModuleConfig.from_dict(self.module))
+        for name in (
+            "critic_steps",
+            "affordance_steps",
+            "batch_size",
+            "checkpoint_every",
+            "validate_every",
+        ):
+            if int(getattr(self, name)) < 0 or (name == "batch_size" and self.batch_size < 1):
+                raise ValueError(f"TrainConfig.{name} must be a positive integer")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError("TrainConfig.lr must be a positive number, e.g. 1e-3")
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
+        if not 0.0 < self.target_success_share < 1.0:
+            raise ValueError("TrainConfig.target_success_share must be in (0, 1)")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["module"] = self.module.to_dict()
+        return d
+
+
+# ---------------------------------------------------------------------------- data
+
+
+@dataclass
+class Example:
+    """One observation with its (contact index, network-side action, label) rows."""
+
+    xyz: np.ndarray  # (N, 3) float32, network frame
+    normals: np.ndarray  # (N, 3) float32
+    is_object: np.ndarray  # (N,) bool
+    contact: int
+    action: np.ndarray  # (D,) interface values (euler or displacement)
+    label: float  # success (grasp) or reward (push)
+    success: bool
+    shape_key: tuple[str, int]
+
+
+class ExampleSet:
+    """Examples held in memory with their PointNet++ hierarchies (built once)."""
+
+    def __init__(self, examples: list[Example], backbone: PointNet2Config, progress: bool) -> None:
+        self.examples = examples
+        self.hierarchies: list[Hierarchy] = []
+        for ex in tqdm(examples, desc="hierarchies", disable=not progress, unit="obs"):
+            xyz = torch.from_numpy(ex.xyz)[None]
+            self.hierarchies.append(build_hierarchy(xyz, backbone))
+
+    def __len__(self) -> int:
+        return len(self.examples)
+
+    def batch(self, idx: np.ndarray, device: torch.device, angle: np.ndarray | None):
+        exs = [self.examples[i] for i in idx]
+        xyz = torch.from_numpy(np.stack([e.xyz for e in exs]))
+        nrm = torch.from_numpy(np.stack([e.normals for e in exs]))
+        if angle is not None:
+            rz = _rz(torch.from_numpy(angle).float())
+            xyz = xyz @ rz.transpose(1, 2)
+            nrm = nrm @ rz.transpose(1, 2)
+        obj = torch.from_numpy(np.stack([e.is_object for e in exs]))
+        h = collate([self.hierarchies[i] for i in idx]).to(device)
+        return (xyz.to(device), input_features(nrm, obj).to(device), h, obj.to(device))
+
+
+def _rz(angle: Tensor) -> Tensor:
+    c, s = torch.cos(angle), torch.sin(angle)
+    z, o = torch.zeros_like(c), torch.ones_like(c)
+    return torch.stack(
+        [torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)], -2
+    )
+
+
+def rotate_actions(space_name: str, actions: Tensor, angle: Tensor) -> Tensor:
+    """Turn interface actions by ``angle`` about the vertical: displacements rotate,
+    grasp orientations are pre-multiplied by Rz(angle)."""
+    if space_name == "push":
+        rz = _rz(angle)[:, :2, :2]
+        return (rz @ actions.unsqueeze(-1)).squeeze(-1)
+    from preafford.learning.networks import euler_to_matrix, matrix_to_euler
+
+    return matrix_to_euler(_rz(angle) @ euler_to_matrix(actions))
+
+
+def is_validation(shape: int) -> bool:
+    return shape % VAL_MODULO == VAL_REMAINDER
+
+
+def load_grasp_examples(dirs: list[Path]) -> list[Example]:
+    store = TrialStore(dirs)
+    if store.kind != "grasp":
+        raise ValueError(f"{dirs}: expected grasp trials, got {store.kind}")
+    out = []
+    for i, m in enumerate(store.meta):
+        if m.get("start_in_collision") and not m.get("success"):
+            pass  # still a failure example: the critic must learn it
+        a = store.arrays(i, ["points", "normals", "is_object"])
+        out.append(
+            Example(
+                a["points"].astype(np.float32),
+                a["normals"].astype(np.float32),
+                a["is_object"].astype(bool),
+                int(m["contact_index"]),
+                np.asarray(m["euler"], np.float32),
+                float(m["success"]),
+                bool(m["success"]),
+                (m["category"], int(m["shape"])),
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------- training
+
+
+class _Run:
+    """Shared loop machinery: optimiser, checkpoints, resume."""
+
+    def __init__(self, cfg: TrainConfig, out: Path, meta: dict, progress: bool) -> None:
+        self.cfg = cfg
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.device = torch.device(cfg.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError("--device cuda was asked for but no CUDA device is available")
+        self.progress = progress
+        self.meta = meta
+        torch.manual_seed(cfg.seed)
+        self.module = Module(cfg.module).to(self.device)
+        self.state = {"stage": "critic", "step": 0, "history": []}
+        self._resume()
+
+    @property
+    def ckpt(self) -> Path:
+        return self.out / "module"
+
+    def _resume(self) -> None:
+        state_file = self.out / "train_state.json"
+        if not state_file.exists():
+            return
+        state = json.loads(state_file.read_text())
+        if state.get("config") != json.loads(json.dumps(self.cfg.to_dict())):
+            raise ValueError(
+                f"{self.out} holds a run with a different configuration; use a new --out"
+            )
+        loaded = load_module(self.ckpt, action=self.cfg.module.action, device=self.device)
+        self.module.load_state_dict(loaded.state_dict())
+        self.state = state["state"]
+        opt = self.out / "optimizer.pt"
+        self.opt_state = torch.load(opt, weights_only=True) if opt.exists() else None
+
+    def save(self, optimizer: torch.optim.Optimizer | None) -> None:
+        save_module(
+            self.ckpt, self.module, self.cfg.module, {**self.meta, "train_state": self.state}
+        )
+        if optimizer is not None:
+            torch.save(optimizer.state_dict(), self.out / "optimizer.pt")
+        record = {"config": json.loads(json.dumps(self.cfg.to_dict())), "state": self.state}
+        tmp = self.out / "train_state.json.tmp"
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(self.out / "train_state.json")
+
+    def optimizer(self, params) -> torch.optim.Optimizer:
+        opt = torch.optim.Adam(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
+        saved = getattr(self, "opt_state", None)
+        if saved is not None:
+            try:
+                opt.load_state_dict(saved)
+            except ValueError:
+                pass  # the other stage's optimiser: start afresh
+            self.opt_state = None
+        return opt
+
+
+def _features_at(module: Module, xyz, feats, h, idx: Tensor) -> tuple[Tensor, Tensor]:
+    f = module.features(xyz, feats, h)
+    rows = torch.arange(xyz.shape[0], device=xyz.device)
+    return f[rows, idx], xyz[rows, idx]
+
+
+def _sample_affordance_points(obj: Tensor, gen: np.random.Generator) -> Tensor:
+    """(B, N) object flags -> (B, K) indices: object points first, then environment."""
+    out = []
+    for row in obj.cpu().numpy():
+        o, e = np.flatnonzero(row), np.flatnonzero(~row)
+        pick_o = gen.choice(o, AFFORDANCE_OBJECT_POINTS, replace=len(o) < AFFORDANCE_OBJECT_POINTS)
+        pick_e = (
+            gen.choice(e, AFFORDANCE_ENV_POINTS, replace=len(e) < AFFORDANCE_ENV_POINTS)
+            if len(e)
+            else pick_o[:AFFORDANCE_ENV_POINTS]
+        )
+        out.append(np.concatenate([pick_o, pick_e]))
+    return torch.from_numpy(np.stack(out)).long()
+
+
+def train_module(
+    examples: list[Example],
+    cfg: TrainConfig,
+    out: Path,
+    meta: dict | None = None,
+    progress: bool = True,
+    validate=None,
+) -> dict:
+    """Train one module (critic + proposal, then affordance); returns the final metrics."""
+    space = cfg.module.action_space
+    space_name = cfg.module.action
+    train_ex = [e for e in examples if not is_validation(e.shape_key[1])]
+    val_ex = [e for e in examples if is_validation(e.shape_key[1])]
+    if not train_ex:
+        raise ValueError("no training examples (all shapes are held out?)")
+    run = _Run(
+        cfg,
+        out,
+        {**(meta or {}), "train_examples": len(train_ex), "val_examples": len(val_ex)},
+        progress,
+    )
+    module, dev = run.module, run.device
+    data = ExampleSet(train_ex, cfg.module.backbone, progress)
+    val = ExampleSet(val_ex, cfg.module.backbone, progress) if val_ex and validate else None
+    gen = np.random.default_rng([cfg.seed, run.state["step"], 7])
+    tgen = torch.Generator(device=dev).manual_seed(cfg.seed + run.state["step"])
+    labels = np.array([e.label for e in train_ex], np.float32)
+    success = np.array([e.success for e in train_ex])
+    pos_weight = None
+    if space_name == "grasp" and 0 < success.mean() < 1:
+        share = success.mean()
+        # Reweight so positives count as if they were target_success_share of the data.
+        w = (cfg.target_success_share / (1 - cfg.target_success_share)) * (1 - share) / share
+        pos_weight = torch.tensor(float(w), device=dev)
+    metrics: dict = {}
+
+    def batch(angle_on: bool):
+        idx = gen.integers(0, len(data), cfg.batch_size)
+        angle = (
+            gen.uniform(-math.pi, math.pi, cfg.batch_size) if (cfg.rotate and angle_on) else None
+        )
+        xyz, feats, h, obj = data.batch(idx, dev, angle)
+        act = torch.from_numpy(np.stack([train_ex[i].action for i in idx])).to(dev)
+        if angle is not None:
+            act = rotate_actions(space_name, act, torch.from_numpy(angle).float().to(dev))
+        contact = torch.tensor([train_ex[i].contact for i in idx], device=dev)
+        return xyz, feats, h, obj, contact, act, idx
+
+    if run.state["stage"] == "critic":
+        module.train()
+        opt = run.optimizer(module.parameters())
+        bar = tqdm(
+            total=cfg.critic_steps,
+            initial=run.state["step"],
+            disable=not progress,
+            desc=f"{space_name}: critic+proposal",
+        )
+        while run.state["step"] < cfg.critic_steps:
+            xyz, feats, h, obj, contact, act, idx = batch(True)
+            f_c, p_c = _features_at(module, xyz, feats, h, contact)
+            net_act = space.encode(act)
+            raw = module.critic_raw(f_c, p_c, net_act[:, None, :])[:, 0]
+            y = torch.from_numpy(labels[idx]).to(dev)
+            if space.critic_output == "probability":
+                loss_c = torch.nn.functional.binary_cross_entropy_with_logits(
+                    raw, y, pos_weight=pos_weight
+                )
+            else:
+                loss_c = (raw - y).abs().mean()
+            ok = torch.from_numpy(success[idx]).to(dev)
+            loss_p = torch.zeros((), device=dev)
+            if ok.any():
+                loss_p = module.proposal_loss(f_c[ok], p_c[ok], net_act[ok], tgen)
+            loss = loss_c + cfg.proposal_weight * loss_p
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            run.state["step"] += 1
+            bar.update(1)
+            bar.set_postfix(
+                critic=f"{loss_c.item():.3f}", proposal=f"{loss_p.item():.3f}", refresh=False
+            )
+            step = run.state["step"]
+            if val is not None and (step % cfg.validate_every == 0 or step == cfg.critic_steps):
+                metrics = validate(module, val, val_ex, dev)
+                run.state["history"].append({"step": step, **metrics})
+                module.train()
+            if step % cfg.checkpoint_every == 0 or step == cfg.critic_steps:
+                run.save(opt)
+        bar.close()
+        run.state.update(stage="affordance", step=0)
+        run.save(None)
+
+    if run.state["stage"] == "affordance":
+        module.eval()  # frozen backbone (batch-norm statistics too)
+        for p in module.parameters():
+            p.requires_grad_(False)
+        for p in module.head_parameters("affordance"):
+            p.requires_grad_(True)
+        opt = run.optimizer(module.head_parameters("affordance"))
+        bar = tqdm(
+            total=cfg.affordance_steps,
+            initial=run.state["step"],
+            disable=not progress,
+            desc=f"{space_name}: affordance",
+        )
+        while run.state["step"] < cfg.affordance_steps:
+            xyz, feats, h, obj, _, _, _ = batch(True)
+            with torch.no_grad():
+                f = module.features(xyz, feats, h)
+                pick = _sample_affordance_points(obj, gen).to(dev)
+                rows = torch.arange(xyz.shape[0], device=dev)[:, None]
+                fk, pk = f[rows, pick], xyz[rows, pick]
+                target = module.affordance_labels(fk, pk, generator=tgen)
+                if space.critic_output == "value":
+                    target = target.clamp(0.0, 1.0)
+                target = torch.where(obj[rows, pick], target, torch.zeros_like(target))
+            pred = module.affordance(fk, pk)
+            loss = (pred - target).abs().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            run.state["step"] += 1
+            bar.update(1)
+            bar.set_postfix(l1=f"{loss.item():.3f}", refresh=False)
+            if run.state["step"] % cfg.checkpoint_every == 0:
+                run.save(opt)
+        bar.close()
+        if val is not None:
+            metrics = validate(module, val, val_ex, dev, affordance=True)
+            run.state["history"].append({"step": "final", **metrics})
+        run.state.update(stage="done", step=0, final=metrics)
+        run.save(None)
+    return run.state.get("final", metrics)
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    pos, neg = scores[labels], scores[~labels]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    ranks = np.argsort(np.argsort(np.concatenate([pos, neg]))) + 1
+    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
+@torch.no_grad()
+def validate_module(
+    module: Module,
+    val: ExampleSet,
+    val_ex: list[Example],
+    dev: torch.device,
+    affordance: bool = False,
+    coverage_proposals: int = 20,
+) -> dict:
+    """Critic accuracy / AUC (grasp) or L1 (push), proposal coverage, affordance L1."""
+    module.eval()
+    space = module.action_space
+    scores, labels, cover, aff = [], [], [], []
+    gen = torch.Generator(device=dev).manual_seed(0)
+    for start in range(0, len(val), 16):
+        idx = np.arange(start, min(len(val), start + 16))
+        xyz, feats, h, obj = val.batch(idx, dev, None)
+        contact = torch.tensor([val_ex[i].contact for i in idx], device=dev)
+        act = torch.from_numpy(np.stack([val_ex[i].action for i in idx])).to(dev)
+        f = module.features(xyz, feats, h)
+        rows = torch.arange(len(idx), device=dev)
+        f_c, p_c = f[rows, contact], xyz[rows, contact]
+        scores.append(module.critic(f_c, p_c, space.encode(act)[:, None, :])[:, 0].cpu().numpy())
+        labels.append(np.array([val_ex[i].label for i in idx]))
+        ok = np.array([val_ex[i].success for i in idx])
+        if ok.any():
+            props = module.propose(f_c[ok], p_c[ok], coverage_proposals, gen)
+            target = space.encode(act[ok])[:, None, :].expand_as(props)
+            d = space.geometric_loss(props, target).min(-1).values.cpu().numpy()
+            cover.append(d)
+        if affordance:
+            pick = _sample_affordance_points(obj, np.random.default_rng(start)).to(dev)
+            r = rows[:, None]
+            fk, pk = f[r, pick], xyz[r, pick]
+            target = module.affordance_labels(fk, pk, generator=gen)
+            if space.critic_output == "value":
+                target = target.clamp(0.0, 1.0)
+            target = torch.where(obj[r, pick], target, torch.zeros_like(target))
+            aff.append((module.affordance(fk, pk) - target).abs().mean().item())
+    s, y = np.concatenate(scores), np.concatenate(labels)
+    out: dict = {"val_examples": len(val)}
+    if space.critic_output == "probability":
+        yb = y > 0.5
+        out["critic_accuracy"] = float(((s > 0.5) == yb).mean())
+        out["critic_auc"] = _auc(s, yb)
+        out["val_success_share"] = float(yb.mean())
+    else:
+        out["critic_l1"] = float(np.abs(s - y).mean())
+    if cover:
+        d = np.concatenate(cover)
+        out["proposal_coverage"] = float((d < COVERAGE_DISTANCE[space.name]).mean())
+        out["proposal_min_distance_median"] = float(np.median(d))
+    if aff:
+        out["affordance_l1"] = float(np.mean(aff))
+    return out
+
+
+# ---------------------------------------------------------------------------- relay
+
+
+@torch.no_grad()
+def graspability(
+    module: Module,
+    xyz: Tensor,
+    feats: Tensor,
+    h: Hierarchy,
+    obj: Tensor,
+    cfg: GraspabilityConfig,
+    gen: torch.Generator | None = None,
+    features: Tensor | None = None,
+) -> Tensor:
+    """c2_hat (eq. 3) per cloud: mean C2 over the top n2 object points by A2 x m2
+    proposals of P2. xyz (B, N, 3) ... -> (B,)."""
+    f = module.features(xyz, feats, h) if features is None else features
+    a = module.affordance(f, xyz)
+    a = torch.where(obj, a, torch.full_like(a, -1.0))
+    k = min(cfg.top_points, xyz.shape[1])
+    top = a.topk(k, dim=1).indices  # (B, k)
+    rows = torch.arange(xyz.shape[0], device=xyz.device)[:, None]
+    fk, pk = f[rows, top].reshape(-1, f.shape[-1]), xyz[rows, top].reshape(-1, 3)
+    props = module.propose(fk, pk, cfg.proposals, gen)
+    c = module.critic(fk, pk, props)  # (B*k, m)
+    return c.view(xyz.shape[0], -1).mean(-1)
+
+
+def relay_labels(
+    grasp_module: Module,
+    dirs: list[Path],
+    cfg: GraspabilityConfig,
+    device: str = "cpu",
+    progress: bool = True,
+    batch: int = 16,
+) -> list[dict]:
+    """Label every pre-grasp trial with c2_hat before/after, the penalties and the reward."""
+    store = TrialStore(dirs)
+    if store.kind != "pregrasp":
+        raise ValueError(f"{dirs}: expected pre-grasp trials, got {store.kind}")
+    dev = torch.device(device)
+    grasp_module = grasp_module.to(dev).eval()
+    bb = grasp_module.config.backbone
+    gen = torch.Generator(device=dev).manual_seed(0)
+    rows: list[dict] = []
+    keys = [
+        "before_points",
+        "before_normals",
+        "before_is_object",
+        "after_points",
+        "after_normals",
+        "after_is_object",
+    ]
+    n = len(store)
+    scores = {"before": np.zeros(n), "after": np.zeros(n)}
+    for start in tqdm(range(0, n, batch), desc="relay labels", disable=not progress):
+        idx = list(range(start, min(n, start + batch)))
+        arrs = [store.arrays(i, keys) for i in idx]
+        for when in ("before", "after"):
+            valid = [
+                j
+                for j, i in enumerate(idx)
+                if when == "before" or store.meta[i].get("observed_after")
+            ]
+            if not valid:
+                continue
+            xyz = torch.from_numpy(
+                np.stack([arrs[j][f"{when}_points"] for j in valid]).astype(np.float32)
+            ).to(dev)
+            nrm = torch.from_numpy(
+                np.stack([arrs[j][f"{when}_normals"] for j in valid]).astype(np.float32)
+            ).to(dev)
+            obj = torch.from_numpy(np.stack([arrs[j][f"{when}_is_object"] for j in valid])).to(dev)
+            h = build_hierarchy(xyz, bb)
+            c2 = graspability(grasp_module, xyz, input_features(nrm, obj), h, obj, cfg, gen)
+            for j, v in zip(valid, c2.cpu().numpy(), strict=True):
+                scores[when][idx[j]] = float(v)
+    for i, m in enumerate(store.meta):
+        before, after = scores["before"][i], scores["after"][i]
+        p = push_penalty(m)
+        rows.append(
+            {
+                "index": m["index"],
+                "c2_before": before,
+                "c2_after": after,
+                "penalty": p,
+                "reward": p * (after - before),
+                "success": bool(p > 0 and after - before > PUSH_SUCCESS_RISE),
+            }
+        )
+    return rows
+
+
+def push_penalty(meta: dict) -> float:
+    """p = p_d * p_r * p_s of one pre-grasp trial (see the module docstring)."""
+    if not meta.get("safe", False) or not meta.get("observed_after", False):
+        return 0.0
+    p_d = math.exp(-float(meta["gripper_object_displacement"]) / PENALTY_DISPLACEMENT_SCALE)
+    p_r = math.exp(-abs(float(meta["yaw_change"])) / PENALTY_ROTATION_SCALE)
+    return p_d * p_r
+
+
+def load_pregrasp_examples(dirs: list[Path], labels: list[dict]) -> list[Example]:
+    store = TrialStore(dirs)
+    by_index = {r["index"]: r for r in labels}
+    out = []
+    for i, m in enumerate(store.meta):
+        r = by_index[m["index"]]
+        a = store.arrays(i, ["before_points", "before_normals", "before_is_object"])
+        out.append(
+            Example(
+                a["before_points"].astype(np.float32),
+                a["before_normals"].astype(np.float32),
+                a["before_is_object"].astype(bool),
+                int(m["contact_index"]),
+                np.asarray(m["displacement"], np.float32),
+                float(r["reward"]),
+                bool(r["success"]),
+                (m["category"], int(m["shape"])),
+            )
+        )
+    return out
+
+
+def train_grasp(dirs: list[Path], out: Path, cfg: TrainConfig, progress: bool = True) -> dict:
+    """C2 + P2, then A2, on grasp trials; writes ``out/module`` and metrics."""
+    t0 = time.perf_counter()
+    examples = load_grasp_examples(dirs)
+    share = float(np.mean([e.success for e in examples])) if examples else 0.0
+    meta = {"data": [str(d) for d in dirs], "trials": len(examples), "success_share": share}
+    metrics = train_module(examples, cfg, out, meta, progress, validate_module)
+    return _finish(out, cfg, metrics, meta, t0)
+
+
+def train_pregrasp(
+    dirs: list[Path],
+    grasp_model: Path,
+    out: Path,
+    cfg: TrainConfig,
+    relay: GraspabilityConfig = GraspabilityConfig(),
+    progress: bool = True,
+) -> dict:
+    """Label the pre-grasp trials with the grasp module, then train C1 + P1 and A1."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    labels_file = out / "relay_labels.json"
+    if labels_file.exists():
+        labels = json.loads(labels_file.read_text())
+    else:
+        grasp_module = load_module(grasp_model, action="grasp", device=cfg.device)
+        labels = relay_labels(grasp_module, dirs, relay, cfg.device, progress)
+        labels_file.write_text(json.dumps(labels))
+    examples = load_pregrasp_examples(dirs, labels)
+    meta = {
+        "data": [str(d) for d in dirs],
+        "trials": len(examples),
+        "grasp_model": str(grasp_model),
+        "push_success_share": float(np.mean([e.success for e in examples])),
+        "relay": asdict(relay),
+    }
+    metrics = train_module(examples, cfg, out, meta, progress, validate_module)
+    return _finish(out, cfg, metrics, meta, t0)
+
+
+def _finish(out: Path, cfg: TrainConfig, metrics: dict, meta: dict, t0: float) -> dict:
+    summary = {
+        "metrics": metrics,
+        **meta,
+        "seconds": time.perf_counter() - t0,
+        "config": cfg.to_dict(),
+    }
+    (Path(out) / "metrics.json").write_text(json.dumps(summary, indent=2, default=float))
+    return summary
+
+
+__all__ = [
+    "GraspabilityConfig",
+    "TrainConfig",
+    "graspability",
+    "push_penalty",
+    "relay_labels",
+    "train_grasp",
+    "train_pregrasp",
+]

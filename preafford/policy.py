@@ -1,0 +1,486 @@
+"""Inference (paper section III-D): necessity check, pre-grasp selection, grasp selection,
+closed loop; and the paper's baselines as policies with the same interface.
+
+One observation is encoded once: its points go to the network frame, one PointNet++
+hierarchy is built and both modules' backbones run on it (:meth:`PreAffordPolicy.encode`,
+cached for the last observation, so a UI that asks for maps, proposals and a plan of the
+same observation pays once).
+
+Necessity check: c2_hat = mean C2 over the top n2 object points by A2 x m2 proposals of
+P2 (eq. 3). If c2_hat >= theta_g the object is grasped directly with the best-scoring
+(point, proposal); otherwise the top n1 object points by A1 get m1 proposals each from P1
+and the best by C1 is pushed. :meth:`run` repeats this until c2_hat >= theta_g or
+``max_steps`` pushes were made, then grasps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from preafford.geometry import ObjectSpec, SceneSpec
+from preafford.learning.checkpoint import load_module, save_module
+from preafford.learning.networks import Module, input_features
+from preafford.learning.pointnet2 import Hierarchy, build_hierarchy
+from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, observe, push
+from preafford.sim.camera import CameraConfig, Observation, network_frame
+from preafford.sim.sampling import PUSH_LENGTH_MEAN, PUSH_LENGTH_RANGE, PUSH_LENGTH_STD
+
+#: Where the shipped default model lives (package data).
+DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
+POLICY_FILE = "policy.json"
+SETTINGS = ("no_pregrasp", "random_direction", "center_point", "open_loop", "preafford")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Inference settings (paper section III-D)."""
+
+    #: theta_g: grasp directly when c2_hat reaches it (paper: 0.8).
+    theta_g: float = 0.8
+    #: n1 / m1: pre-grasp points (top by A1) and proposals per point (P1).
+    pregrasp_points: int = 10
+    pregrasp_proposals: int = 20
+    #: n2 / m2: points (top by A2) and proposals per point (P2) of the necessity check;
+    #: the grasp executed is the best of them by C2.
+    grasp_points: int = 10
+    grasp_proposals: int = 20
+    #: Pushes of the closed loop before the grasp is tried anyway.
+    max_steps: int = 4
+    #: Points per observation at inference (the camera's n_points).
+    n_points: int = 4096
+    #: "cpu" or "cuda".
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.theta_g <= 1.0:
+            raise ValueError(f"PolicyConfig.theta_g must be in [0, 1], got {self.theta_g}")
+        for name in (
+            "pregrasp_points",
+            "pregrasp_proposals",
+            "grasp_points",
+            "grasp_proposals",
+            "n_points",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"PolicyConfig.{name} must be >= 1")
+        if self.max_steps < 0:
+            raise ValueError("PolicyConfig.max_steps must be >= 0")
+
+
+@dataclass
+class AffordanceMaps:
+    """Per-point scores in [0, 1]: A1 (where to push) and A2 (where to grasp); 0 off the object."""
+
+    pregrasp: np.ndarray
+    grasp: np.ndarray
+
+
+@dataclass
+class ScoredPush:
+    point_index: int
+    contact: tuple[float, float, float]
+    displacement: tuple[float, float]
+    score: float  # C1
+
+    @property
+    def action(self) -> Push:
+        return Push(self.contact, self.displacement)
+
+
+@dataclass
+class ScoredGrasp:
+    point_index: int
+    contact: tuple[float, float, float]
+    euler: tuple[float, float, float]
+    score: float  # C2
+
+    @property
+    def action(self) -> Grasp:
+        return Grasp(self.contact, self.euler)
+
+
+@dataclass
+class Plan:
+    """What the policy would do with one observation."""
+
+    verdict: str  # "grasp" (c2_hat >= theta_g) or "pregrasp"
+    c2_hat: float
+    theta_g: float
+    action: Push | Grasp
+    source: str  # which policy chose it
+    best_grasp: ScoredGrasp
+    push_proposals: list[ScoredPush] = field(default_factory=list)
+    grasp_proposals: list[ScoredGrasp] = field(default_factory=list)
+
+    @property
+    def needs_pregrasp(self) -> bool:
+        return self.verdict == "pregrasp"
+
+
+@dataclass
+class RunStep:
+    index: int
+    action: Push | Grasp
+    outcome: PushOutcome | GraspOutcome
+    c2_before: float
+    c2_after: float | None
+    plan: Plan
+    observation: Observation
+
+
+@dataclass
+class Run:
+    """A closed-loop episode: pushes, then one grasp."""
+
+    steps: list[RunStep]
+    final: GraspOutcome | None
+    pregrasped: bool  # at least one push was made
+
+    @property
+    def success(self) -> bool:
+        return bool(self.final is not None and self.final.success)
+
+
+@dataclass
+class _Encoded:
+    obs: Observation
+    origin: np.ndarray
+    xyz: torch.Tensor  # (1, N, 3) network frame
+    obj: torch.Tensor  # (1, N) bool
+    hierarchy: Hierarchy
+    f_pre: torch.Tensor  # (1, N, F)
+    f_grasp: torch.Tensor
+
+
+class PreAffordPolicy:
+    """The two modules and the inference procedure."""
+
+    name = "preafford"
+
+    def __init__(
+        self,
+        pregrasp: Module,
+        grasp_module: Module,
+        config: PolicyConfig | None = None,
+        meta: dict | None = None,
+    ) -> None:
+        if pregrasp.config.action != "push" or grasp_module.config.action != "grasp":
+            raise ValueError("PreAffordPolicy needs a push (pre-grasp) and a grasp module")
+        if pregrasp.config.backbone != grasp_module.config.backbone:
+            raise ValueError("both modules must share one backbone layout (one hierarchy)")
+        self.config = config or PolicyConfig()
+        self.device = torch.device(self.config.device)
+        self.pregrasp = pregrasp.to(self.device).eval()
+        self.grasp_module = grasp_module.to(self.device).eval()
+        self.meta = meta or {}
+        self._cache: _Encoded | None = None
+        self._gen = torch.Generator(device=self.device)
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(
+        cls, path: str | Path | None = None, config: PolicyConfig | None = None, device: str = "cpu"
+    ) -> PreAffordPolicy:
+        """Load a policy directory (``pregrasp/``, ``grasp/``, ``policy.json``); the shipped
+        default when ``path`` is None. Weights are safetensors: nothing is executed."""
+        root = DEFAULT_MODEL if path is None else Path(path)
+        if not root.is_dir():
+            raise FileNotFoundError(
+                f"{root}: no policy directory here (expected pregrasp/, grasp/ and {POLICY_FILE})"
+            )
+        settings: dict = {}
+        if (root / POLICY_FILE).exists():
+            try:
+                settings = json.loads((root / POLICY_FILE).read_text())
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{root / POLICY_FILE} is corrupt: {exc}") from exc
+        cfg = config or PolicyConfig(**{**settings.get("config", {}), "device": device})
+        pre = load_module(root / "pregrasp", action="push", device=device)
+        gr = load_module(root / "grasp", action="grasp", device=device)
+        return cls(pre, gr, cfg, settings.get("meta", {}))
+
+    def save(self, path: str | Path, meta: dict | None = None) -> Path:
+        root = Path(path)
+        root.mkdir(parents=True, exist_ok=True)
+        save_module(root / "pregrasp", self.pregrasp)
+        save_module(root / "grasp", self.grasp_module)
+        record = {
+            "config": {k: v for k, v in asdict(self.config).items() if k != "device"},
+            "meta": {**self.meta, **(meta or {})},
+        }
+        (root / POLICY_FILE).write_text(json.dumps(record, indent=2))
+        return root
+
+    # ------------------------------------------------------------------ encoding
+    def camera(self) -> CameraConfig:
+        return CameraConfig(n_points=self.config.n_points)
+
+    def observe(
+        self, scene: SceneSpec, obj: ObjectSpec, state: ObjectState, seed: int
+    ) -> Observation:
+        return observe(scene, obj, state, seed=seed, config=self.camera())
+
+    @torch.no_grad()
+    def encode(self, obs: Observation) -> _Encoded:
+        if self._cache is not None and self._cache.obs is obs:
+            return self._cache
+        origin = network_frame(obs)
+        dev = self.device
+        xyz = torch.from_numpy((obs.points - origin).astype(np.float32))[None].to(dev)
+        nrm = torch.from_numpy(obs.normals.astype(np.float32))[None].to(dev)
+        obj = torch.from_numpy(obs.is_object.astype(bool))[None].to(dev)
+        h = build_hierarchy(xyz, self.grasp_module.config.backbone)
+        feats = input_features(nrm, obj)
+        enc = _Encoded(
+            obs,
+            origin,
+            xyz,
+            obj,
+            h,
+            self.pregrasp.features(xyz, feats, h),
+            self.grasp_module.features(xyz, feats, h),
+        )
+        self._cache = enc
+        return enc
+
+    def _world(self, enc: _Encoded, idx: int) -> tuple[float, float, float]:
+        return tuple(float(v) for v in enc.obs.points[idx])
+
+    def _seed(self, obs: Observation, salt: int) -> None:
+        self._gen.manual_seed(int(obs.seed) * 7919 + salt)
+
+    # ------------------------------------------------------------------ maps & proposals
+    @torch.no_grad()
+    def affordance_maps(self, obs: Observation) -> AffordanceMaps:
+        enc = self.encode(obs)
+        a1 = self.pregrasp.affordance(enc.f_pre, enc.xyz)[0]
+        a2 = self.grasp_module.affordance(enc.f_grasp, enc.xyz)[0]
+        mask = enc.obj[0]
+        zero = torch.zeros_like(a1)
+        return AffordanceMaps(
+            torch.where(mask, a1, zero).cpu().numpy(), torch.where(mask, a2, zero).cpu().numpy()
+        )
+
+    def _top_object_points(self, scores: np.ndarray, obs: Observation, k: int) -> np.ndarray:
+        idx = np.flatnonzero(obs.is_object)
+        order = np.argsort(-scores[idx], kind="stable")
+        return idx[order[:k]]
+
+    @torch.no_grad()
+    def push_proposals_at(
+        self, obs: Observation, point_indices, m: int | None = None
+    ) -> list[ScoredPush]:
+        """m1 proposals of P1 at each given point, scored by C1, best first."""
+        enc = self.encode(obs)
+        m = m or self.config.pregrasp_proposals
+        idx = torch.as_tensor(np.atleast_1d(point_indices), device=self.device).long()
+        if idx.numel() == 0:
+            return []
+        self._seed(obs, 1 + int(idx[0]))
+        f, p = enc.f_pre[0, idx], enc.xyz[0, idx]
+        props = self.pregrasp.propose(f, p, m, self._gen)
+        scores = self.pregrasp.critic(f, p, props)
+        disp = self.pregrasp.action_space.decode(props).cpu().numpy()
+        out = [
+            ScoredPush(
+                int(idx[j]),
+                self._world(enc, int(idx[j])),
+                (float(disp[j, k, 0]), float(disp[j, k, 1])),
+                float(scores[j, k]),
+            )
+            for j in range(len(idx))
+            for k in range(m)
+        ]
+        return sorted(out, key=lambda s: -s.score)
+
+    @torch.no_grad()
+    def grasp_proposals_at(
+        self, obs: Observation, point_indices, m: int | None = None
+    ) -> list[ScoredGrasp]:
+        """m2 proposals of P2 at each given point, scored by C2, best first."""
+        enc = self.encode(obs)
+        m = m or self.config.grasp_proposals
+        idx = torch.as_tensor(np.atleast_1d(point_indices), device=self.device).long()
+        if idx.numel() == 0:
+            return []
+        self._seed(obs, 100_003 + int(idx[0]))
+        f, p = enc.f_grasp[0, idx], enc.xyz[0, idx]
+        props = self.grasp_module.propose(f, p, m, self._gen)
+        scores = self.grasp_module.critic(f, p, props)
+        euler = self.grasp_module.action_space.decode(props).cpu().numpy()
+        out = [
+            ScoredGrasp(
+                int(idx[j]),
+                self._world(enc, int(idx[j])),
+                tuple(float(v) for v in euler[j, k]),
+                float(scores[j, k]),
+            )
+            for j in range(len(idx))
+            for k in range(m)
+        ]
+        return sorted(out, key=lambda s: -s.score)
+
+    def grasp_proposals(
+        self, obs: Observation, maps: AffordanceMaps | None = None
+    ) -> list[ScoredGrasp]:
+        """The necessity check's proposals: top n2 points by A2 x m2 proposals, best first."""
+        maps = maps or self.affordance_maps(obs)
+        top = self._top_object_points(maps.grasp, obs, self.config.grasp_points)
+        return self.grasp_proposals_at(obs, top)
+
+    def graspability(self, obs: Observation) -> float:
+        """c2_hat (eq. 3)."""
+        props = self.grasp_proposals(obs)
+        return float(np.mean([g.score for g in props])) if props else 0.0
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, obs: Observation) -> Plan:
+        maps = self.affordance_maps(obs)
+        grasps = self.grasp_proposals(obs, maps)
+        c2_hat = float(np.mean([g.score for g in grasps]))
+        if c2_hat >= self.config.theta_g:
+            return Plan(
+                "grasp",
+                c2_hat,
+                self.config.theta_g,
+                grasps[0].action,
+                self.name,
+                grasps[0],
+                [],
+                grasps,
+            )
+        pushes = self.choose_pushes(obs, maps)
+        return Plan(
+            "pregrasp",
+            c2_hat,
+            self.config.theta_g,
+            pushes[0].action,
+            self.name,
+            grasps[0],
+            pushes,
+            grasps,
+        )
+
+    def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
+        """Top n1 points by A1, m1 proposals each, best by C1 first."""
+        top = self._top_object_points(maps.pregrasp, obs, self.config.pregrasp_points)
+        return self.push_proposals_at(obs, top)
+
+    # ------------------------------------------------------------------ closed loop
+    closed_loop = True
+
+    def run(
+        self,
+        scene: SceneSpec,
+        obj: ObjectSpec,
+        state: ObjectState,
+        seed: int = 0,
+        max_steps: int | None = None,
+        on_step=None,
+    ) -> Run:
+        """Observe, plan, act until the object is graspable (or ``max_steps`` pushes), then
+        grasp. ``on_step(RunStep)`` is called after each executed step."""
+        limit = self.config.max_steps if max_steps is None else max_steps
+        if not self.closed_loop:
+            limit = min(limit, 1)
+        steps: list[RunStep] = []
+        pushed = 0
+        while True:
+            obs = self.observe(scene, obj, state, seed * 1000 + len(steps))
+            plan = self.plan(obs)
+            force_grasp = pushed >= limit or (not self.closed_loop and pushed >= 1)
+            if plan.verdict == "grasp" or force_grasp:
+                g = plan.best_grasp.action
+                outcome = grasp(scene, obj, state, g)
+                step = RunStep(len(steps), g, outcome, plan.c2_hat, None, plan, obs)
+                steps.append(step)
+                if on_step:
+                    on_step(step)
+                return Run(steps, outcome, pushed > 0)
+            action = plan.action
+            state_after, outcome = push(scene, obj, state, action)
+            pushed += 1
+            step = RunStep(len(steps), action, outcome, plan.c2_hat, None, plan, obs)
+            steps.append(step)
+            if on_step:
+                on_step(step)
+            if not outcome.safe:  # fell off, hit the scene, blew up: the episode fails
+                return Run(steps, None, True)
+            state = state_after
+
+    # ------------------------------------------------------------------ baselines
+    def baseline(self, name: str) -> PreAffordPolicy:
+        """The same modules behind one of the paper's settings (see SETTINGS)."""
+        classes = {
+            "preafford": PreAffordPolicy,
+            "no_pregrasp": NoPregraspPolicy,
+            "random_direction": RandomDirectionPolicy,
+            "center_point": CenterPointPolicy,
+            "open_loop": OpenLoopPolicy,
+        }
+        if name not in classes:
+            raise ValueError(f"unknown setting {name!r}: choose one of {', '.join(SETTINGS)}")
+        p = classes[name].__new__(classes[name])
+        p.__dict__.update(self.__dict__)
+        p._cache = None
+        p._gen = torch.Generator(device=self.device)
+        return p
+
+    def with_config(self, **changes) -> PreAffordPolicy:
+        p = self.baseline(self.name)
+        p.config = replace(self.config, **changes)
+        return p
+
+
+class NoPregraspPolicy(PreAffordPolicy):
+    """(i) W/o pre-grasping: grasp directly with the best proposal."""
+
+    name = "no_pregrasp"
+
+    def plan(self, obs: Observation) -> Plan:
+        grasps = self.grasp_proposals(obs)
+        c2_hat = float(np.mean([g.score for g in grasps]))
+        return Plan(
+            "grasp", c2_hat, self.config.theta_g, grasps[0].action, self.name, grasps[0], [], grasps
+        )
+
+
+class OpenLoopPolicy(PreAffordPolicy):
+    """(iv) Ours w/o closed loop: at most one push, then the grasp."""
+
+    name = "open_loop"
+    closed_loop = False
+
+
+class RandomDirectionPolicy(PreAffordPolicy):
+    """(ii) Random-direction push: contact from A1, displacement random (the collection's
+    length distribution, uniform direction)."""
+
+    name = "random_direction"
+
+    def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
+        best = super().choose_pushes(obs, maps)[0]
+        rng = np.random.default_rng([int(obs.seed), 0xD1])
+        ang = rng.uniform(-math.pi, math.pi)
+        length = float(np.clip(rng.normal(PUSH_LENGTH_MEAN, PUSH_LENGTH_STD), *PUSH_LENGTH_RANGE))
+        disp = (length * math.cos(ang), length * math.sin(ang))
+        return [ScoredPush(best.point_index, best.contact, disp, float("nan"))]
+
+
+class CenterPointPolicy(PreAffordPolicy):
+    """(iii) Centre-point push: displacement from P1/C1 at the object point nearest to the
+    object's geometric centre (the centroid of its observed points)."""
+
+    name = "center_point"
+
+    def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
+        idx = np.flatnonzero(obs.is_object)
+        centre = obs.points[idx].mean(0)
+        nearest = int(idx[np.argmin(np.linalg.norm(obs.points[idx] - centre, axis=1))])
+        return self.push_proposals_at(obs, [nearest])
