@@ -102,6 +102,116 @@ def collect(
         raise typer.Exit(130)
 
 
+train_app = typer.Typer(help="Relay training of the two modules.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
+
+
+def _train_config(
+    action: str,
+    steps: int,
+    affordance_steps: int,
+    batch: int,
+    lr: float,
+    seed: int,
+    device: str,
+    backbone: str,
+):
+    from preafford.learning.networks import ModuleConfig
+    from preafford.learning.pointnet2 import PointNet2Config
+    from preafford.learning.train import TrainConfig
+
+    if backbone not in ("small", "paper"):
+        raise ValueError(f"--backbone must be small or paper, got {backbone!r}")
+    bb = PointNet2Config.small() if backbone == "small" else PointNet2Config.paper()
+    return TrainConfig(
+        module=ModuleConfig(action=action, backbone=bb),
+        critic_steps=steps,
+        affordance_steps=affordance_steps,
+        batch_size=batch,
+        lr=lr,
+        seed=seed,
+        device=device,
+    )
+
+
+@train_app.command("grasp")
+def train_grasp_cmd(
+    data: Annotated[list[Path], typer.Option(help="Grasp dataset directories.")],
+    out: Annotated[Path, typer.Option(help="Run directory (resumed if it exists).")],
+    steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 2000,
+    affordance_steps: Annotated[int, typer.Option(help="Affordance steps.")] = 400,
+    batch: Annotated[int, typer.Option(help="Observations per batch.")] = 16,
+    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
+    seed: Annotated[int, typer.Option(help="Seed.")] = 0,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    backbone: Annotated[str, typer.Option(help="PointNet++ size: small or paper.")] = "small",
+) -> None:
+    """Train the grasp module (C2 and P2, then A2) on grasp trials."""
+    from preafford.learning.train import train_grasp
+
+    try:
+        cfg = _train_config("grasp", steps, affordance_steps, batch, lr, seed, device, backbone)
+        summary = train_grasp(data, out, cfg)
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(summary["metrics"], default=float))
+
+
+@train_app.command("pregrasp")
+def train_pregrasp_cmd(
+    data: Annotated[list[Path], typer.Option(help="Pre-grasp dataset directories.")],
+    grasp_model: Annotated[Path, typer.Option(help="The trained grasp module (run/module).")],
+    out: Annotated[Path, typer.Option(help="Run directory (resumed if it exists).")],
+    steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 1600,
+    affordance_steps: Annotated[int, typer.Option(help="Affordance steps.")] = 400,
+    batch: Annotated[int, typer.Option(help="Observations per batch.")] = 16,
+    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
+    seed: Annotated[int, typer.Option(help="Seed.")] = 0,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    backbone: Annotated[str, typer.Option(help="PointNet++ size: small or paper.")] = "small",
+) -> None:
+    """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1."""
+    from preafford.learning.train import train_pregrasp
+
+    try:
+        cfg = _train_config("push", steps, affordance_steps, batch, lr, seed, device, backbone)
+        summary = train_pregrasp(data, grasp_model, out, cfg)
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(summary["metrics"], default=float))
+
+
+@app.command()
+def pipeline(
+    config: Annotated[str, typer.Option(help="small, default or paper.")] = "small",
+    out: Annotated[Path, typer.Option(help="Working directory (resumed).")] = Path("runs/small"),
+    workers: Annotated[int, typer.Option(help="Collection processes (0 = all cores).")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of every stage.")] = 0,
+    device: Annotated[str, typer.Option(help="cpu or cuda (training).")] = "cpu",
+    install: Annotated[
+        bool, typer.Option(help="Copy the policy over the shipped default.")
+    ] = False,
+) -> None:
+    """Collect, train both modules with relay, and write a policy to OUT/policy."""
+    import shutil
+
+    from preafford.learning.pipeline import preset, run_pipeline
+    from preafford.policy import DEFAULT_MODEL
+
+    try:
+        summary = run_pipeline(preset(config, device=device, seed=seed), out, workers=workers)
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if install:
+        if DEFAULT_MODEL.exists():
+            shutil.rmtree(DEFAULT_MODEL)
+        shutil.copytree(out / "policy", DEFAULT_MODEL)
+    typer.echo(json.dumps({k: summary[k] for k in ("seconds", "stage_seconds", "data")}))
+
+
 @data_app.command("stats")
 def data_stats(dirs: Annotated[list[Path], typer.Argument(help="Dataset directories.")]) -> None:
     """Counts per category, scene and outcome, and the success share (JSON)."""

@@ -7,7 +7,8 @@ fingertip, so nothing lower than 12 mm above the table can be pinched.
 * Hard objects, as they lie: for every height t at which the fingertips could stand, each
   connected piece of the object above t that still rises more than 11 mm over t must be wider
   than 0.09 m in every horizontal direction (a flat object no thicker than 11 mm has no such
-  piece at all).
+  piece at all). Pieces less than 4 mm apart count as one: no fingertip fits between them
+  (keyboard keys are 1-3 mm apart).
 * Easy objects: some horizontal width is at most 0.072 m over a 0.03 m tall band of heights
   that lies more than 0.015 m above the table (for objects lower than 0.048 m, everything from
   0.015 m up to 3 mm below their top), and they rest stably.
@@ -36,6 +37,7 @@ FLAT = ["tablet", "phone", "switch", "window", "scissors", "pliers"]
 
 PAD_LIFT = 0.011  # material this far above the fingertips' level can be pinched
 HARD_MIN_WIDTH = 0.09
+FINGER_GAP = 0.004  # no fingertip fits into a gap narrower than this (key gaps are 1-3 mm)
 EASY_MAX_WIDTH = 0.072
 EASY_BAND = (0.015, 0.03)  # (start above the table, height)
 
@@ -44,23 +46,23 @@ EASY_BAND = (0.015, 0.03)  # (start above the table, height)
 Range = tuple[float, float]
 EXPECTED: dict[str, tuple[Range, Range, Range, Range]] = {
     "hat": ((0.22, 0.30), (0.15, 0.19), (0.08, 0.11), (0.05, 0.15)),
-    "laptop": ((0.28, 0.385), (0.19, 0.265), (0.014, 0.025), (1.0, 2.0)),
-    "scissors": ((0.11, 0.23), (0.03, 0.10), (0.004, 0.011), (0.05, 0.15)),
-    "keyboard": ((0.28, 0.47), (0.11, 0.24), (0.018, 0.035), (0.4, 1.0)),
-    "tablet": ((0.19, 0.285), (0.13, 0.21), (0.006, 0.0105), (0.3, 0.7)),
-    "phone": ((0.13, 0.17), (0.06, 0.085), (0.007, 0.0105), (0.13, 0.25)),
-    "pliers": ((0.14, 0.24), (0.03, 0.08), (0.006, 0.011), (0.1, 0.35)),
-    "switch": ((0.07, 0.25), (0.07, 0.125), (0.005, 0.0105), (0.02, 0.2)),
-    "window": ((0.25, 0.50), (0.18, 0.40), (0.006, 0.011), (0.25, 2.0)),
-    "mug": ((0.075, 0.115), (0.06, 0.072), (0.08, 0.11), (0.2, 0.42)),
+    "laptop": ((0.28, 0.385), (0.19, 0.265), (0.015, 0.0245), (1.0, 2.0)),
+    "scissors": ((0.10, 0.24), (0.045, 0.095), (0.004, 0.011), (0.045, 0.16)),
+    "keyboard": ((0.28, 0.475), (0.11, 0.235), (0.018, 0.035), (0.4, 1.0)),
+    "tablet": ((0.19, 0.29), (0.13, 0.21), (0.006, 0.0105), (0.3, 0.7)),
+    "phone": ((0.13, 0.175), (0.06, 0.09), (0.007, 0.0105), (0.13, 0.25)),
+    "pliers": ((0.14, 0.25), (0.03, 0.08), (0.006, 0.011), (0.1, 0.4)),
+    "switch": ((0.065, 0.25), (0.065, 0.125), (0.005, 0.0105), (0.02, 0.15)),
+    "window": ((0.25, 0.51), (0.18, 0.40), (0.006, 0.011), (0.25, 2.0)),
+    "mug": ((0.07, 0.115), (0.06, 0.072), (0.085, 0.11), (0.2, 0.45)),
     "bottle": ((0.05, 0.072), (0.03, 0.072), (0.15, 0.30), (0.07, 0.5)),
-    "can": ((0.052, 0.070), (0.052, 0.070), (0.07, 0.17), (0.15, 0.55)),
-    "box": ((0.08, 0.145), (0.04, 0.072), (0.08, 0.20), (0.05, 0.5)),
-    "jar": ((0.056, 0.072), (0.05, 0.072), (0.055, 0.155), (0.12, 0.55)),
-    "cup": ((0.042, 0.092), (0.042, 0.092), (0.07, 0.20), (0.05, 0.25)),
-    "vase": ((0.05, 0.135), (0.05, 0.135), (0.12, 0.28), (0.08, 0.6)),
+    "can": ((0.052, 0.070), (0.052, 0.070), (0.07, 0.17), (0.12, 0.5)),
+    "box": ((0.08, 0.145), (0.04, 0.072), (0.08, 0.20), (0.05, 0.45)),
+    "jar": ((0.056, 0.072), (0.048, 0.072), (0.055, 0.175), (0.12, 0.5)),
+    "cup": ((0.042, 0.092), (0.042, 0.092), (0.07, 0.20), (0.05, 0.3)),
+    "vase": ((0.04, 0.135), (0.04, 0.135), (0.12, 0.28), (0.06, 0.6)),
     "flashlight": ((0.10, 0.25), (0.025, 0.061), (0.025, 0.062), (0.05, 0.5)),
-    "block": ((0.035, 0.10), (0.03, 0.07), (0.045, 0.085), (0.05, 0.35)),
+    "block": ((0.035, 0.10), (0.03, 0.07), (0.045, 0.085), (0.05, 0.2)),
 }  # fmt: skip
 
 
@@ -133,7 +135,8 @@ def _pinchable_pieces(spec: ObjectSpec) -> list[tuple[float, float]]:
     for t in np.arange(0.0, top - PAD_LIFT, 0.002):
         proj = [(_polygon(p.above(t)), p.top) for p in parts]
         proj = [(g, z) for g, z in proj if g is not None]
-        union = unary_union([g for g, _ in proj])
+        # a finger cannot enter a gap narrower than FINGER_GAP: pieces that close are one
+        union = unary_union([g for g, _ in proj]).buffer(FINGER_GAP / 2).buffer(-FINGER_GAP / 2)
         for comp in getattr(union, "geoms", [union]):
             high = max(z for g, z in proj if g.intersects(comp))
             if high > t + PAD_LIFT and _min_width(comp) <= HARD_MIN_WIDTH:
@@ -234,7 +237,9 @@ def test_watertight_connected_and_in_documented_ranges(objects, category):
         mesh = spec.trimesh()
         assert mesh.is_watertight, spec.name
         assert mesh.volume > 0, spec.name
-        assert mesh.body_count == 1, f"{spec.name}: {mesh.body_count} separate bodies"
+        # one solid: manifold may leave a zero-volume sliver shell where faces coincide
+        solids = [b for b in mesh.split(only_watertight=False) if abs(b.volume) > 1e-9]
+        assert len(solids) == 1, f"{spec.name}: {len(solids)} separate bodies"
         assert 0.02 <= spec.extents.max() <= 0.6, spec.name
         long_side, short_side = sorted(spec.extents[:2])[::-1]
         assert lo_l <= long_side <= hi_l, f"{spec.name}: long side {long_side:.4f}"

@@ -8,8 +8,10 @@ import torch
 
 from preafford.learning.pointnet2 import (
     Backbone,
+    FeaturePropagation,
     Hierarchy,
     PointNet2Config,
+    SetAbstraction,
     ball_query,
     ball_query_cpu,
     build_hierarchy,
@@ -276,6 +278,31 @@ def test_features_are_permutation_equivariant(method: str) -> None:
     torch.testing.assert_close(out_p, out[:, perm], atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(out_p.amax(1), out.amax(1), atol=1e-5, rtol=1e-4)
     assert out.std() > 0  # not trivially constant
+
+
+def test_layers_match_the_naive_gather_then_mlp_formulation() -> None:
+    """The first layers run before the gather / interpolation; that must be exact."""
+    torch.manual_seed(0)
+    xyz, feats = _inputs(128, 50, batch=2)
+    h = build_hierarchy(xyz, TINY)
+    centroids = index_points(xyz, h.sample_idx[0])
+    sa = SetAbstraction(4, (8, 16)).eval()
+    grouped = torch.cat(
+        [
+            index_points(xyz, h.group_idx[0]) - centroids.unsqueeze(2),
+            index_points(feats, h.group_idx[0]),
+        ],
+        -1,
+    )
+    with torch.no_grad():
+        naive = sa.mlp(sa.first(grouped)).amax(2)
+        torch.testing.assert_close(sa(xyz, feats, centroids, h.group_idx[0]), naive)
+        fp = FeaturePropagation(16, 4, (8,)).eval()
+        coarse = torch.randn(2, centroids.shape[1], 16)
+        w = h.interp_weight[0].unsqueeze(-1)
+        interpolated = (index_points(coarse, h.interp_idx[0]) * w).sum(2)
+        naive = fp.mlp(fp.coarse(interpolated) + fp.skip(feats))
+        torch.testing.assert_close(fp(coarse, feats, h.interp_idx[0], h.interp_weight[0]), naive)
 
 
 def test_gradient_reaches_every_parameter() -> None:

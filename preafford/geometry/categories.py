@@ -217,6 +217,21 @@ def _revolve(
     return parts
 
 
+def _revolve_x(profile: Sequence[tuple[float, float]], sections: int = ROUND) -> Parts:
+    """:func:`_revolve` for a body lying along x: (x, r) profile, a flat facet facing down."""
+    ring = _ellipse(1.0, 1.0, sections, phase=math.pi / sections)
+    parts = []
+    for (x0, r0), (x1, r1) in zip(profile[:-1], profile[1:], strict=True):
+        if x1 - x0 < 1e-5:
+            continue
+        ends = [
+            np.column_stack([np.full(sections, x), ring * r])
+            for x, r in ((x0, r0), (x1 + FUSE, r1))
+        ]
+        parts.append(_hull(np.vstack(ends)))
+    return parts
+
+
 def _rod(
     p0: Sequence[float],
     p1: Sequence[float],
@@ -415,7 +430,7 @@ def _laptop(rng: np.random.Generator) -> Parts:
     rear = _u(rng, 0.012, 0.022) if hinge == "block" else 0.0  # depth of a rear vent block
     w = _u(rng, 0.28, 0.38)
     d = float(np.clip(w * _u(rng, 0.63, 0.72), 0.19, 0.26 - rear))
-    mass = _u(rng, 1.15, 1.9)
+    mass = _u(rng, 1.15, 1.8)
     total = float(np.clip(mass / (LAPTOP_DENSITY * w * d * 0.93), 0.015, 0.024))
     feet = _pick(rng, ("none", "round", "strips"))
     foot_h = 0.0 if feet == "none" else _u(rng, 0.0012, 0.0025)
@@ -495,13 +510,17 @@ def _scissors(rng: np.random.Generator) -> Parts:
     tip_w = _pick(rng, (0.0012, _u(rng, 0.004, 0.008)))  # pointed or blunt
     bt = _u(rng, 0.0015, 0.0025)  # blade thickness
     plastic = _coin(rng, 0.6)
-    ht = _u(rng, 0.006, 0.0095) if plastic else max(2 * bt, _u(rng, 0.003, 0.0045))
     rw = _u(rng, 0.004, 0.0065) if plastic else _u(rng, 0.0025, 0.0038)  # loop band width
     style = _pick(rng, ("classic", "office", "shears"))
     small = (_u(rng, 0.009, 0.012), _u(rng, 0.008, 0.011))  # inner semi-axes (along x, y)
     long_ = (_u(rng, 0.018, 0.03), _u(rng, 0.009, 0.012))
     loops = {"classic": (small, small), "office": (long_, small), "shears": (long_, long_)}[style]
     shank = _u(rng, 0.008, 0.03)
+    # handle thickness from a target mass: the blades are steel plates, the rest is handle
+    blades = 2 * bt * (blade_len + _BLADE_ROOT_BACK) * (root_w + tip_w) / 2
+    handle_area = sum(np.pi * ((ai + rw) * (bi + rw) - ai * bi) + shank * rw for ai, bi in loops)
+    ht_range = (0.005, 0.0095) if plastic else (max(2 * bt, 0.003), 0.005)
+    ht = float(np.clip((_u(rng, 0.07, 0.13) / SCISSORS_DENSITY - blades) / handle_area, *ht_range))
     opening = math.radians(_u(rng, 0.0, 9.0))
     parts: Parts = []
     for side, (ai, bi), z_blade in ((-1, loops[0], 0.0), (1, loops[1], bt - FUSE)):
@@ -625,7 +644,7 @@ def _keyboard(rng: np.random.Generator) -> Parts:
     wrist_d = _u(rng, 0.04, 0.07) if wrist else 0.0
     frame = len(blocks) <= 26 and _coin(rng, 0.5)
     tilt = math.radians(_u(rng, 2.0, 5.0)) if _coin(rng, 0.5) else 0.0
-    mass = _u(rng, 0.45, 0.95)
+    mass = _u(rng, 0.5, 0.88)
     hb = float(np.clip(mass / (KEYBOARD_DENSITY * w * (d + 0.6 * wrist_d)), 0.012, 0.024))
     hb = min(hb, 0.0345 - rise - (d + wrist_d) * math.sin(tilt))
     hb = max(hb, 0.0185 - rise)
@@ -812,7 +831,7 @@ def _tablet(rng: np.random.Generator) -> Parts:
     length = _u(rng, 0.19, 0.285)
     width = float(np.clip(length * _u(rng, 0.66, 0.76), 0.13, 0.21))
     body_t = _thickness_for_mass(
-        _u(rng, 0.33, 0.66), TABLET_DENSITY, length * width, (0.0055, 0.0085)
+        _u(rng, 0.34, 0.62), TABLET_DENSITY, length * width, (0.006, 0.0085)
     )
     return _slate(rng, length, width, body_t, _u(rng, 0.008, 0.025), (0.004, 0.014), (0.012, 0.03))
 
@@ -826,7 +845,7 @@ def _phone(rng: np.random.Generator) -> Parts:
     length = _u(rng, 0.13, 0.17)
     width = length * _u(rng, 0.46, 0.52)
     body_t = _thickness_for_mass(
-        _u(rng, 0.14, 0.235), PHONE_DENSITY, length * width, (0.007, 0.0088)
+        _u(rng, 0.145, 0.215), PHONE_DENSITY, length * width, (0.007, 0.0088)
     )
     return _slate(rng, length, width, body_t, _u(rng, 0.005, 0.014), (0.001, 0.004), (0.012, 0.035))
 
@@ -1378,7 +1397,7 @@ def _cup(rng: np.random.Generator) -> Parts:
     rb = _u(rng, 0.021, 0.029)
     rt = _u(rng, rb + 0.006, 0.043) if style != "tumbler" else rb + _u(rng, 0.002, 0.006)
     z_band = 0.048  # the graspable band ends here; keep it narrow enough
-    rt = min(rt, rb + (EASY_MAX_RADIUS - rb) * h / z_band)
+    rt = min(rt, rb + (EASY_MAX_RADIUS - 0.0012 - rb) * h / z_band)  # ribs stand 1 mm proud
     unit = (
         _ellipse(1.0, 1.0, int(rng.integers(8, 13)), phase=0.2) if style == "faceted" else _circle()
     )
@@ -1442,16 +1461,16 @@ def _vase(rng: np.random.Generator) -> Parts:
     rn = _u(rng, 0.014, 0.028)  # neck
     neck = _u(rng, 0.035, 0.06)
     if style == "cylinder":
-        rb = _u(rng, 0.03, 0.05)
+        rb, shoulder = _u(rng, 0.03, 0.05), _u(rng, 0.012, 0.03)
+        z_neck = h - 0.01 - neck
         knots = [
             (0.0, rb * 0.95),
             (0.006, rb),
-            (h * 0.75, rb),
-            (h * 0.82, rn),
+            (z_neck - shoulder, rb),
+            (z_neck, rn),
             (h - 0.01, rn),
             (h, rn * 1.4),
         ]
-        neck = h - 0.01 - h * 0.82
     else:
         rf = _u(rng, 0.025, 0.042) if style != "bud" else _u(rng, 0.022, 0.03)
         rb = _u(rng, max(rf, 0.036 if style != "bud" else 0.026), r_max)
@@ -1527,30 +1546,18 @@ def _flashlight(rng: np.random.Generator) -> Parts:
     hl = length * _u(rng, 0.18, 0.3)  # head length
     tl = _u(rng, 0.01, 0.02)  # tail cap length
     # profile along x (axis), as (x, r), tail at x = 0
-    prof = [(0.0, rb * 0.92), (0.003, rb), (length - hl, rb)]
+    prof = [(tl * 0.5, rb), (length - hl, rb)]  # the tube starts inside the tail cap
     if head == "straight":
         prof += [(length - hl, rh), (length, rh)]
     else:
         prof += [(length - hl * 0.55, rh), (length, rh)]
-    parts = []
-    for (x0, r0), (x1, r1) in zip(prof[:-1], prof[1:], strict=True):
-        if x1 - x0 > 1e-5:
-            ring0, ring1 = (
-                _ellipse(r0, r0, ROUND, phase=FACET_DOWN),
-                _ellipse(r1, r1, ROUND, phase=FACET_DOWN),
-            )
-            pts = np.vstack(
-                [
-                    np.column_stack([np.full(ROUND, x0), ring0]),
-                    np.column_stack([np.full(ROUND, x1 + FUSE), ring1]),
-                ]
-            )
-            parts.append(_hull(pts))
+    parts = _revolve_x(prof)
     n_rings = int(rng.integers(0, 4))
     for k in range(n_rings):  # grip rings
         x = tl + (length - hl - tl) * (k + 1) / (n_rings + 1)
         parts.append(_cylinder(rb + 0.0008, 0.004, (x, 0.0, 0.0), "x", phase=FACET_DOWN))
-    parts.append(_cylinder(rb + 0.0006, tl, (tl / 2, 0.0, 0.0), "x", phase=FACET_DOWN))  # tail cap
+    tail = [(0.0, rb * 0.9), (0.002, rb + 0.0006), (tl, rb + 0.0006)]  # chamfered tail cap
+    parts += _revolve_x(tail)
     if _coin(rng, 0.5):  # pocket clip on top
         cl = _u(rng, 0.03, 0.05)
         parts.append(_box((cl, 0.008, 0.003), (tl + cl / 2, 0.0, rb + 0.0008)))
@@ -1652,6 +1659,7 @@ def _block(rng: np.random.Generator) -> Parts:
 # --------------------------------------------------------------------------------------------
 
 LAPTOP_DENSITY = 1000.0
+SCISSORS_DENSITY = 7800.0  # steel; the handles' thickness keeps the mass realistic
 TABLET_DENSITY = 1800.0
 PHONE_DENSITY = 2300.0
 KEYBOARD_DENSITY = 600.0
@@ -1663,19 +1671,19 @@ CUP_MAX_HEIGHT = 0.2
 _SPECS: tuple[tuple[str, bool, float, Generator, tuple[float, float, float], str], ...] = (
     ("hat", True, 45.0, _hat, (0.20, 0.35, 0.60), "baseball cap, crown on the table, visor out"),
     ("laptop", True, LAPTOP_DENSITY, _laptop, (0.55, 0.56, 0.60), "closed laptop lying flat"),
-    ("scissors", True, 7800.0, _scissors, (0.80, 0.25, 0.25), "scissors lying flat"),
+    ("scissors", True, SCISSORS_DENSITY, _scissors, (0.80, 0.25, 0.25), "scissors lying flat"),
     ("keyboard", True, KEYBOARD_DENSITY, _keyboard, (0.18, 0.18, 0.20), "computer keyboard"),
     ("tablet", True, TABLET_DENSITY, _tablet, (0.25, 0.25, 0.28), "tablet lying screen down"),
     ("phone", True, PHONE_DENSITY, _phone, (0.12, 0.12, 0.14), "smartphone lying screen down"),
     ("pliers", True, 5500.0, _pliers, (0.85, 0.20, 0.15), "pliers lying flat"),
     ("switch", True, 900.0, _switch, (0.92, 0.91, 0.86), "wall switch plate lying face up"),
     ("window", True, 1500.0, _window, (0.70, 0.85, 0.95), "small window sash lying flat"),
-    ("mug", False, 1050.0, _mug, (0.85, 0.35, 0.30), "mug standing upright"),
+    ("mug", False, 1000.0, _mug, (0.85, 0.35, 0.30), "mug standing upright"),
     ("bottle", False, 450.0, _bottle, (0.30, 0.65, 0.85), "bottle standing upright"),
     ("can", False, 850.0, _can, (0.80, 0.10, 0.15), "drink or food can standing upright"),
     ("box", False, 250.0, _box_carton, (0.80, 0.65, 0.40), "small carton standing upright"),
     ("jar", False, 950.0, _jar, (0.90, 0.75, 0.35), "lidded jar standing upright"),
-    ("cup", False, 380.0, _cup, (0.95, 0.95, 0.90), "tapered cup standing upright"),
+    ("cup", False, 450.0, _cup, (0.95, 0.95, 0.90), "tapered cup standing upright"),
     ("vase", False, 400.0, _vase, (0.35, 0.60, 0.50), "vase standing upright"),
     ("flashlight", False, 1100.0, _flashlight, (0.25, 0.25, 0.25), "flashlight lying on its side"),
     ("block", False, 750.0, _block, (0.95, 0.60, 0.20), "wooden toy block"),

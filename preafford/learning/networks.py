@@ -364,7 +364,7 @@ def _check_last(name: str, t: Tensor, dims: int, last: int) -> None:
 # --------------------------------------------------------------------------------------
 
 
-class AffordanceHead(nn.Module):
+class AffordanceNet(nn.Module):
     """A: (f_o, f_p) -> logit of the affordance score."""
 
     def __init__(self, feat: int, cfg: ModuleConfig) -> None:
@@ -398,7 +398,7 @@ class ProposalCVAE(nn.Module):
         return self.decoder(torch.cat([feat, self.point_encoder(point), z], -1))
 
 
-class CriticHead(nn.Module):
+class CriticNet(nn.Module):
     """C: (f_o, f_p, f_M) -> one raw output (a logit or a value)."""
 
     def __init__(self, feat: int, dim: int, cfg: ModuleConfig) -> None:
@@ -424,9 +424,9 @@ class Module(nn.Module):
         self.action_space = self.config.action_space
         feat, dim = self.config.backbone.out_channels, self.action_space.dim
         self.backbone = Backbone(self.config.backbone)
-        self.affordance_head = AffordanceHead(feat, self.config)
+        self.affordance_head = AffordanceNet(feat, self.config)
         self.proposal_head = ProposalCVAE(feat, dim, self.config)
-        self.critic_head = CriticHead(feat, dim, self.config)
+        self.critic_head = CriticNet(feat, dim, self.config)
 
     # ---- features -----------------------------------------------------------------
 

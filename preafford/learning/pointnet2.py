@@ -191,9 +191,14 @@ class PointNet2Config:
 
     @classmethod
     def small(cls, in_channels: int = DEFAULT_IN_CHANNELS) -> PointNet2Config:
-        """CPU default: 512/128/32/8 centroids, MLPs at half (SA) / a quarter-to-half (FP)
-        of the paper's widths; about 5x cheaper than :meth:`paper`. Made for 2048-4096
-        input points (timings in preafford/learning/speed.py)."""
+        """CPU default, for 2048-4096 input points: 512/128/32/8 centroids (radii and
+        group sizes as the paper), set abstraction MLPs at half the paper's widths, and
+        one-layer feature propagation MLPs of 64-128 channels (the paper: 2-3 layers of
+        128-256); output still 160 channels. 0.19 M parameters (paper: 0.97 M).
+
+        Measured (preafford/learning/speed.py, 2 threads, 2 shared cores): one backbone +
+        affordance pass on 4096 points 14 ms (paper config 35-57 ms), one Hierarchy 10 ms
+        (paper 16-27 ms), a batch-16 x 2048-point training step 0.56 s (paper 2.7 s)."""
         return cls(in_channels=in_channels)
 
     @classmethod
@@ -309,7 +314,7 @@ def _pad_groups(idx: Tensor, valid: Tensor, k: int) -> Tensor:
 
 
 def ball_query(
-    xyz: Tensor, centroids: Tensor, radius: float, k: int, mode: str = "nearest"
+    xyz: Tensor, centroids: Tensor, radius: float, k: int, mode: BallQueryMode = "nearest"
 ) -> Tensor:
     """Neighbour indices of each centroid, padded with the group's first entry.
 
@@ -423,7 +428,7 @@ def ball_query_cpu(
     centroids: np.ndarray,
     radius: float,
     k: int,
-    mode: str = "nearest",
+    mode: BallQueryMode = "nearest",
 ) -> np.ndarray:
     """:func:`ball_query` for one cloud with a ``cKDTree`` of ``points``: (M, k) int64."""
     n = len(points)
@@ -691,7 +696,7 @@ def _build_torch(xyz: Tensor, config: PointNet2Config) -> Hierarchy:
 
 @torch.no_grad()
 def build_hierarchy(
-    xyz: Tensor, config: PointNet2Config | None = None, method: str = "auto"
+    xyz: Tensor, config: PointNet2Config | None = None, method: HierarchyMethod = "auto"
 ) -> Hierarchy:
     """All FPS, ball-query and 3-NN indices / weights for a batch of clouds.
 

@@ -332,6 +332,8 @@ def train_module(
         progress,
     )
     module, dev = run.module, run.device
+    if run.state["stage"] == "done":
+        return run.state.get("final", {})
     data = ExampleSet(train_ex, cfg.module.backbone, progress)
     val = ExampleSet(val_ex, cfg.module.backbone, progress) if val_ex and validate else None
     gen = np.random.default_rng([cfg.seed, run.state["step"], 7])
@@ -449,10 +451,11 @@ def train_module(
 # ---------------------------------------------------------------------------- validation
 
 
-def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
+def _auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
+    """Area under the ROC curve; None when one class is missing."""
     pos, neg = scores[labels], scores[~labels]
     if len(pos) == 0 or len(neg) == 0:
-        return float("nan")
+        return None
     ranks = np.argsort(np.argsort(np.concatenate([pos, neg]))) + 1
     return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
 

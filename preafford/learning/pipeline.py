@@ -1,0 +1,174 @@
+"""One command from nothing to a policy: collect grasp trials, train the grasp module,
+collect pre-grasp trials, label them with it (relay), train the pre-grasp module, and
+assemble the policy directory that :meth:`PreAffordPolicy.load` reads.
+
+Every stage is resumable: collection continues where its shards stop, training from
+its last checkpoint, and a finished stage is skipped. Presets:
+
+- ``small``: sized to finish in under an hour on a 2-core CPU machine (quick
+  reproduction of the shipped model's recipe at a smaller scale);
+- ``default``: the recipe of the shipped model (well under two hours here);
+- ``paper``: the paper's data sizes (40,000 trials per dataset) and the paper-sized
+  PointNet++, for a GPU machine (``--device cuda``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from preafford.learning.collect import CollectConfig, collect
+from preafford.learning.networks import ModuleConfig
+from preafford.learning.pointnet2 import PointNet2Config
+from preafford.learning.train import GraspabilityConfig, TrainConfig, train_grasp, train_pregrasp
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Sizes of every stage."""
+
+    name: str
+    grasp_trials: int
+    pregrasp_trials: int
+    grasp_train: TrainConfig
+    pregrasp_train: TrainConfig
+    #: Points stored per observation (training resolution).
+    n_points: int = 2048
+    relay: GraspabilityConfig = field(default_factory=GraspabilityConfig)
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["grasp_train"] = self.grasp_train.to_dict()
+        d["pregrasp_train"] = self.pregrasp_train.to_dict()
+        return d
+
+
+def _train(
+    action: str, critic: int, affordance: int, backbone: PointNet2Config, batch: int = 16
+) -> TrainConfig:
+    return TrainConfig(
+        module=ModuleConfig(action=action, backbone=backbone),
+        critic_steps=critic,
+        affordance_steps=affordance,
+        batch_size=batch,
+    )
+
+
+PRESETS: dict[str, PipelineConfig] = {
+    "small": PipelineConfig(
+        name="small",
+        grasp_trials=4000,
+        pregrasp_trials=2000,
+        grasp_train=_train("grasp", 900, 200, PointNet2Config.small()),
+        pregrasp_train=_train("push", 700, 200, PointNet2Config.small()),
+    ),
+    "default": PipelineConfig(
+        name="default",
+        grasp_trials=8000,
+        pregrasp_trials=4000,
+        grasp_train=_train("grasp", 2000, 400, PointNet2Config.small()),
+        pregrasp_train=_train("push", 1600, 400, PointNet2Config.small()),
+    ),
+    "paper": PipelineConfig(
+        name="paper",
+        grasp_trials=40000,
+        pregrasp_trials=40000,
+        n_points=8192,
+        grasp_train=_train("grasp", 30000, 5000, PointNet2Config.paper(), batch=32),
+        pregrasp_train=_train("push", 30000, 5000, PointNet2Config.paper(), batch=32),
+        relay=GraspabilityConfig(top_points=20, proposals=20),
+    ),
+}
+
+
+def preset(name: str, device: str = "cpu", seed: int = 0) -> PipelineConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown pipeline config {name!r}: choose one of {', '.join(PRESETS)}")
+    p = PRESETS[name]
+    return replace(
+        p,
+        seed=seed,
+        grasp_train=replace(p.grasp_train, device=device, seed=seed),
+        pregrasp_train=replace(p.pregrasp_train, device=device, seed=seed),
+    )
+
+
+def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: bool = True) -> dict:
+    """Run (or resume) every stage into ``out``; returns the summary written to
+    ``out/pipeline.json``. The policy lands in ``out/policy``."""
+    from preafford.learning.checkpoint import load_module
+    from preafford.policy import PreAffordPolicy
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def stage(name: str, fn):
+        t = time.perf_counter()
+        result = fn()
+        timings[name] = round(time.perf_counter() - t, 1)
+        return result
+
+    gcfg = CollectConfig(kind="grasp", seed=cfg.seed, n_points=cfg.n_points)
+    pcfg = CollectConfig(kind="pregrasp", seed=cfg.seed, n_points=cfg.n_points)
+    stage(
+        "collect_grasp",
+        lambda: collect(
+            gcfg, out / "data" / "grasp", cfg.grasp_trials, workers=workers, progress=progress
+        ),
+    )
+    grasp_summary = stage(
+        "train_grasp",
+        lambda: train_grasp([out / "data" / "grasp"], out / "grasp", cfg.grasp_train, progress),
+    )
+    stage(
+        "collect_pregrasp",
+        lambda: collect(
+            pcfg, out / "data" / "pregrasp", cfg.pregrasp_trials, workers=workers, progress=progress
+        ),
+    )
+    pre_summary = stage(
+        "train_pregrasp",
+        lambda: train_pregrasp(
+            [out / "data" / "pregrasp"],
+            out / "grasp" / "module",
+            out / "pregrasp",
+            cfg.pregrasp_train,
+            cfg.relay,
+            progress,
+        ),
+    )
+    policy = PreAffordPolicy(
+        load_module(out / "pregrasp" / "module", action="push"),
+        load_module(out / "grasp" / "module", action="grasp"),
+    )
+    summary = {
+        "config": cfg.to_dict(),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "stage_seconds": timings,
+        "data": {
+            "grasp_trials": cfg.grasp_trials,
+            "pregrasp_trials": cfg.pregrasp_trials,
+            "grasp_success_share": grasp_summary.get("success_share"),
+            "push_success_share": pre_summary.get("push_success_share"),
+        },
+        "validation": {
+            "grasp": grasp_summary.get("metrics"),
+            "pregrasp": pre_summary.get("metrics"),
+        },
+    }
+    policy.save(
+        out / "policy",
+        meta={
+            "pipeline": cfg.name,
+            "seed": cfg.seed,
+            "data": summary["data"],
+            "validation": summary["validation"],
+        },
+    )
+    (out / "pipeline.json").write_text(json.dumps(summary, indent=2, default=float))
+    return summary

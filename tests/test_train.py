@@ -1,0 +1,171 @@
+"""Relay training and inference on a tiny dataset: stages, checkpoints, resume,
+determinism, relay labels and the policy built from the result."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from preafford.learning.collect import CollectConfig, collect
+from preafford.learning.networks import ModuleConfig
+from preafford.learning.pointnet2 import PointNet2Config
+from preafford.learning.train import (
+    TrainConfig,
+    push_penalty,
+    train_grasp,
+    train_pregrasp,
+)
+from preafford.policy import SETTINGS, PreAffordPolicy
+
+TINY = PointNet2Config(
+    sa_points=(64, 16),
+    sa_radii=(0.1, 0.3),
+    sa_neighbours=(16, 16),
+    sa_mlps=((16, 16, 32), (32, 32, 64)),
+    fp_mlps=((32,), (32,)),
+    out_channels=160,
+)
+DATA = dict(n_points=256, shard_size=8, shapes_per_category=5, scene_variants=3)
+
+
+def tiny(action: str, steps: int = 6, **kw) -> TrainConfig:
+    return TrainConfig(
+        module=ModuleConfig(action=action, backbone=TINY),
+        critic_steps=steps,
+        affordance_steps=3,
+        batch_size=4,
+        checkpoint_every=3,
+        validate_every=3,
+        **kw,
+    )
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    collect(CollectConfig(kind="grasp", **DATA), root / "grasp", 24, workers=1, progress=False)
+    collect(CollectConfig(kind="pregrasp", **DATA), root / "pre", 12, workers=1, progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def grasp_run(datasets, tmp_path_factory):
+    out = tmp_path_factory.mktemp("grasp")
+    summary = train_grasp([datasets / "grasp"], out, tiny("grasp"), progress=False)
+    return out, summary
+
+
+def test_grasp_training_writes_a_module_and_validation_metrics(grasp_run):
+    out, summary = grasp_run
+    assert (out / "module" / "weights.safetensors").exists()
+    m = summary["metrics"]
+    for key in ("critic_accuracy", "critic_auc", "affordance_l1", "val_examples"):
+        assert key in m
+    assert 0.0 <= m["critic_accuracy"] <= 1.0
+    state = json.loads((out / "train_state.json").read_text())
+    assert state["state"]["stage"] == "done"
+
+
+def test_training_is_deterministic_given_a_seed(datasets, tmp_path, grasp_run):
+    out, _ = grasp_run
+    train_grasp([datasets / "grasp"], tmp_path / "again", tiny("grasp"), progress=False)
+    a = (out / "module" / "weights.safetensors").read_bytes()
+    b = (tmp_path / "again" / "module" / "weights.safetensors").read_bytes()
+    assert a == b
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint(datasets, tmp_path, monkeypatch, grasp_run):
+    calls = {"n": 0}
+    real_step = torch.optim.Adam.step
+
+    def flaky_step(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt
+        return real_step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", flaky_step)
+    with pytest.raises(KeyboardInterrupt):
+        train_grasp([datasets / "grasp"], tmp_path / "r", tiny("grasp"), progress=False)
+    saved = json.loads((tmp_path / "r" / "train_state.json").read_text())["state"]
+    assert saved["stage"] == "critic" and saved["step"] == 3
+    monkeypatch.setattr(torch.optim.Adam, "step", real_step)
+    summary = train_grasp([datasets / "grasp"], tmp_path / "r", tiny("grasp"), progress=False)
+    assert json.loads((tmp_path / "r" / "train_state.json").read_text())["state"]["stage"] == "done"
+    assert "critic_accuracy" in summary["metrics"]
+
+
+def test_a_changed_config_is_not_resumed(datasets, grasp_run):
+    out, _ = grasp_run
+    with pytest.raises(ValueError, match="different configuration"):
+        train_grasp([datasets / "grasp"], out, tiny("grasp", steps=7), progress=False)
+
+
+def test_push_penalty_follows_eq_8():
+    safe = {
+        "safe": True,
+        "observed_after": True,
+        "gripper_object_displacement": 0.15,
+        "yaw_change": 0.0,
+    }
+    assert push_penalty(safe) == pytest.approx(math.exp(-1.0))
+    assert push_penalty(
+        {**safe, "gripper_object_displacement": 0.0, "yaw_change": -1.0}
+    ) == pytest.approx(math.exp(-1.0))
+    assert push_penalty({**safe, "safe": False}) == 0.0
+
+
+def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
+    out, _ = grasp_run
+    summary = train_pregrasp(
+        [datasets / "pre"], out / "module", tmp_path / "pre", tiny("push"), progress=False
+    )
+    labels = json.loads((tmp_path / "pre" / "relay_labels.json").read_text())
+    assert len(labels) == 12
+    for r in labels:
+        assert 0.0 <= r["c2_before"] <= 1.0 and 0.0 <= r["c2_after"] <= 1.0
+        assert r["reward"] == pytest.approx(r["penalty"] * (r["c2_after"] - r["c2_before"]))
+        assert r["success"] == (r["penalty"] > 0 and r["c2_after"] - r["c2_before"] > 0.4)
+    assert "critic_l1" in summary["metrics"]
+    assert (tmp_path / "pre" / "module" / "weights.safetensors").exists()
+
+
+def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, grasp_run, tmp_path):
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.checkpoint import load_module
+    from preafford.policy import PolicyConfig
+    from preafford.sim import Grasp, Push, place
+
+    out, _ = grasp_run
+    train_pregrasp(
+        [datasets / "pre"], out / "module", tmp_path / "pre", tiny("push"), progress=False
+    )
+    policy = PreAffordPolicy(
+        load_module(tmp_path / "pre" / "module", action="push"),
+        load_module(out / "module", action="grasp"),
+        PolicyConfig(n_points=512, max_steps=1),
+    )
+    policy.save(tmp_path / "policy")
+    loaded = PreAffordPolicy.load(tmp_path / "policy", config=PolicyConfig(n_points=512))
+    scene, obj = make_scene("edge", 1), make_object("tablet", 1)
+    state = place(scene, obj, seed=1)
+    obs = loaded.observe(scene, obj, state, seed=3)
+    maps = loaded.affordance_maps(obs)
+    assert maps.pregrasp.shape == maps.grasp.shape == (512,)
+    assert np.all(maps.grasp[~obs.is_object] == 0) and np.all((maps.grasp >= 0) & (maps.grasp <= 1))
+    plan = loaded.plan(obs)
+    assert isinstance(plan.action, Push if plan.verdict == "pregrasp" else Grasp)
+    assert plan.action.contact in {tuple(map(float, p)) for p in obs.points[obs.is_object]}
+    assert plan.grasp_proposals == sorted(plan.grasp_proposals, key=lambda g: -g.score)
+    for name in SETTINGS:
+        run = policy.baseline(name).run(scene, obj, state, seed=0)
+        assert run.steps, name
+        pushes = sum(isinstance(s.action, Push) for s in run.steps)
+        if name == "no_pregrasp":
+            assert pushes == 0
+        if name == "open_loop":
+            assert pushes <= 1
+    with pytest.raises(FileNotFoundError, match="no policy directory"):
+        PreAffordPolicy.load(tmp_path / "missing")
