@@ -246,6 +246,17 @@ def _trained_module(name: str) -> Module:
     return module.eval()
 
 
+def test_equal_modules_give_byte_identical_files(tmp_path) -> None:
+    """Several saves (a map written in random order would differ in some of them)."""
+    module = _trained_module("grasp")
+    metas = [{"x": 1, "y": 2}, {"y": 2, "x": 1}] * 3
+    saved = [
+        save_module(tmp_path / f"{i}.safetensors", module, meta=m) for i, m in enumerate(metas)
+    ]
+    assert len({w.read_bytes() for w, _ in saved}) == 1
+    assert len({c.read_text() for _, c in saved}) == 1
+
+
 @pytest.mark.parametrize("form", ["folder", "file"])
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path, form: str) -> None:
     module = _trained_module("grasp")
@@ -319,7 +330,7 @@ def test_weights_missing_tensors(tmp_path) -> None:
     weights, _ = save_module(tmp_path / "ckpt", module)
     tensors = load_file(str(weights))
     del tensors["critic_head.mlp.2.bias"]
-    save_file(tensors, str(weights), metadata={"action": "grasp"})
+    save_file(tensors, str(weights))
     with pytest.raises(CheckpointError, match=r"missing tensors: critic_head\.mlp\.2\.bias"):
         load_module(tmp_path / "ckpt")
 

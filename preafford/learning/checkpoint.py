@@ -40,6 +40,8 @@ WEIGHTS_NAME = "weights.safetensors"
 CONFIG_NAME = "config.json"
 WEIGHTS_SUFFIX = ".safetensors"
 CONFIG_SUFFIX = ".json"
+#: The safetensors metadata key under which the weights file names its format and action.
+HEADER_KEY = "preafford"
 #: Longest list of keys quoted in one error message.
 MAX_KEYS_SHOWN = 8
 
@@ -107,8 +109,13 @@ def save_module(
     weights_path, config_path = checkpoint_paths(path)
     weights_path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in module.state_dict().items()}
-    header = {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION), "action": config.action}
-    _atomic_write(weights_path, lambda tmp: save_file(tensors, tmp, metadata=header))
+    # One metadata key holding sorted JSON: safetensors writes a multi-key metadata map in
+    # a per-process random order, which would make equal weights give unequal files.
+    header = json.dumps(
+        {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "action": config.action},
+        sort_keys=True,
+    )
+    _atomic_write(weights_path, lambda tmp: save_file(tensors, tmp, metadata={HEADER_KEY: header}))
     _atomic_write(config_path, lambda tmp: Path(tmp).write_text(text + "\n"))
     return weights_path, config_path
 
@@ -182,18 +189,23 @@ def _check_weights(
         )
 
 
-def _read_weights(weights_path: Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
-    """Tensors and header metadata of a safetensors file (no code is executed)."""
+def _read_weights(weights_path: Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """Tensors and the :data:`HEADER_KEY` metadata of a safetensors file ({} if absent).
+    Nothing is executed: safetensors holds tensors and strings only."""
     try:
         with safe_open(str(weights_path), framework="pt", device="cpu") as f:
-            header = f.metadata() or {}
+            metadata = f.metadata() or {}
             weights = {key: f.get_tensor(key) for key in f.keys()}  # noqa: SIM118
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         raise CheckpointError(
             f"the weights file {weights_path} is corrupt or truncated ({err}); "
             "re-save or re-download it"
         ) from err
-    return weights, header
+    try:
+        header = json.loads(metadata.get(HEADER_KEY, "{}"))
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"the weights file {weights_path} has a corrupt header") from err
+    return weights, header if isinstance(header, dict) else {}
 
 
 def load_checkpoint(
