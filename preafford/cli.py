@@ -103,6 +103,16 @@ def collect(
 
 
 train_app = typer.Typer(help="Relay training of the two modules.", no_args_is_help=True)
+
+
+def _set_threads(threads: int) -> None:
+    """Fewer torch threads than cores are faster when other processes share the cores."""
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
 app.add_typer(train_app, name="train")
 
 
@@ -193,10 +203,12 @@ def pipeline(
     install: Annotated[
         bool, typer.Option(help="Copy the policy over the shipped default.")
     ] = False,
+    threads: Annotated[int, typer.Option(help="Torch threads (0 = torch's default).")] = 0,
 ) -> None:
     """Collect, train both modules with relay, and write a policy to OUT/policy."""
     import shutil
 
+    _set_threads(threads)
     from preafford.learning.pipeline import preset, run_pipeline
     from preafford.policy import DEFAULT_MODEL
 
@@ -210,6 +222,51 @@ def pipeline(
             shutil.rmtree(DEFAULT_MODEL)
         shutil.copytree(out / "policy", DEFAULT_MODEL)
     typer.echo(json.dumps({k: summary[k] for k in ("seconds", "stage_seconds", "data")}))
+
+
+@app.command()
+def evaluate(
+    model: Annotated[str, typer.Option(help="Policy directory (default: the shipped one).")] = "",
+    trials_per_pair: Annotated[int, typer.Option(help="K episodes per category x scene.")] = 10,
+    table3_trials: Annotated[int, typer.Option(help="K for Table III (0: skip it).")] = -1,
+    workers: Annotated[int, typer.Option(help="Processes (0 = all cores).")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of every episode.")] = 0,
+    out: Annotated[Path, typer.Option(help="Results directory (resumed).")] = Path("runs/eval"),
+    scenes: Annotated[str, typer.Option(help="Comma-separated scenes.")] = "",
+    settings: Annotated[str, typer.Option(help="Comma-separated settings.")] = "",
+    object_dir: Annotated[
+        Path | None, typer.Option(help="Evaluate meshes from ROOT/<category>/ instead.")
+    ] = None,
+) -> None:
+    """The paper's Table II (and Table III with a theta_g sweep); prints Markdown."""
+    from preafford.evaluate import SETTING_LABELS
+    from preafford.evaluate import evaluate as run
+    from preafford.geometry import SCENES
+
+    try:
+        report = run(
+            out,
+            model or None,
+            trials_per_pair,
+            workers,
+            seed,
+            scenes=[s for s in scenes.split(",") if s] or SCENES,
+            settings=[s for s in settings.split(",") if s] or list(SETTING_LABELS),
+            table3_k=None if table3_trials < 0 else table3_trials,
+            object_dir=object_dir,
+        )
+    except (ValueError, FileNotFoundError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo("Table II: grasp success after pre-grasping (%)\n")
+    typer.echo(report["markdown2"])
+    if "markdown3" in report:
+        typer.echo("\nTable III: pre-grasping and success rates in multi (%)\n")
+        typer.echo(report["markdown3"])
+    typer.echo(
+        f"\nwritten: {out / 'table2.json'}"
+        + (f", {out / 'table3.json'}" if "table3" in report else "")
+    )
 
 
 @data_app.command("stats")
@@ -279,6 +336,73 @@ def replay(
     typer.echo(report.format())
     if not report.ok:
         raise typer.Exit(1)
+
+
+@app.command()
+def explore(
+    scene: Annotated[str, typer.Option(help="Scene: edge, wall, slope, slot or multi.")] = "edge",
+    category: Annotated[str, typer.Option("--object", help="Object category.")] = "tablet",
+    seed: Annotated[int, typer.Option(help="Seed of the scene, the shape and the placement.")] = 0,
+    object_file: Annotated[
+        Path | None, typer.Option("--object-file", help="A mesh file to explore instead.")
+    ] = None,
+    model: Annotated[
+        Path | None, typer.Option(help="Policy directory (default: the shipped model).")
+    ] = None,
+    host: Annotated[str, typer.Option(help="Address to listen on (loopback only by default).")] = (
+        "127.0.0.1"
+    ),
+    port: Annotated[int, typer.Option(help="Port (the next free one if it is busy).")] = 8080,
+    recording: Annotated[
+        Path | None, typer.Option(help="A session .rrd to browse and resume from.")
+    ] = None,
+    recordings_dir: Annotated[
+        Path, typer.Option(help="Where sessions are recorded (.rrd).")
+    ] = Path("recordings"),
+) -> None:
+    """Serve the explorer web UI (viser): heatmaps, click-and-drag pushes, grasps, Auto, Undo.
+
+    Every step is recorded to one .rrd per session. Exit code 2 (one line) when the model
+    or the recording cannot be read.
+    """
+    from explorer.serve import ExploreOptions, serve
+
+    options = ExploreOptions(
+        scene=scene,
+        category=category,
+        seed=seed,
+        object_file=object_file,
+        model=model,
+        host=host,
+        port=port,
+        recording=recording,
+        recordings_dir=recordings_dir,
+    )
+    try:
+        serve(options, echo=typer.echo)
+    except ValueError as exc:  # RecordingError is a ValueError
+        typer.echo(f"error: {' '.join(str(exc).split())}", err=True)
+        raise typer.Exit(2) from None
+
+
+@bench_app.command("explore")
+def bench_explore_cmd(
+    model: Annotated[
+        Path | None, typer.Option(help="Policy directory (default: the shipped model).")
+    ] = None,
+    repeats: Annotated[int, typer.Option(help="Timed repeats per measurement.")] = 5,
+    scene: Annotated[str, typer.Option(help="Scene name.")] = "edge",
+    category: Annotated[str, typer.Option("--object", help="Object category.")] = "tablet",
+) -> None:
+    """Explorer latencies: click -> proposals drawn, Push -> animation -> new heatmaps."""
+    from explorer.bench import bench_explore
+
+    try:
+        result = bench_explore(model, repeats=repeats, scene=scene, category=category)
+    except ValueError as exc:
+        typer.echo(f"error: {' '.join(str(exc).split())}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(result))
 
 
 def main() -> None:

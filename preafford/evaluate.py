@@ -1,0 +1,417 @@
+"""The paper's evaluation protocol (section IV): Table II and Table III.
+
+Table II: every setting (W/o pre-grasping, Random-direction Push, Center-point Push, Ours
+w/o closed loop, Ours) on the hard-to-grasp train categories and the unseen test
+categories, in all five scenes. Table III: in the multi scene, the rate of performing a
+pre-grasp and the success rate on graspable (easy) and ungraspable (hard) objects,
+train and test, at theta_g = 0.8, plus a theta_g sweep.
+
+A trial is a pure function of (setting, category, scene, k, seed): scene variation,
+shape, placement and camera views are all seeded, and the same trial index gives the
+same start for every setting (paired comparison). Shapes are drawn from seeds >= 100,
+which no collection ever uses (collection uses 0 .. shapes_per_category - 1): the train
+categories are seen, their evaluated shapes are not. The object is placed near one of
+the scene's features (random for multi) at 0.02-0.20 m. The metric is the grasp success
+after pre-grasping: the final grasp of the episode lifts the object (GraspOutcome).
+
+Results are appended to ``OUT/trials.jsonl`` as they finish, so an interrupted
+evaluation resumes where it stopped; tables are computed from that file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from preafford.geometry import SCENES, SPLITS
+
+SETTING_LABELS = {
+    "no_pregrasp": "W/o pre-grasping",
+    "random_direction": "Random-direction Push",
+    "center_point": "Center-point Push",
+    "open_loop": "Ours w/o closed-loop",
+    "preafford": "Ours",
+}
+#: Shape seeds of evaluated objects start here (never collected).
+EVAL_SHAPE_OFFSET = 100
+#: Distance range (m) of the object from the chosen feature.
+EVAL_DISTANCE = (0.02, 0.20)
+THETA_SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+Z95 = 1.959963984540054
+
+
+def wilson(success: int, trials: int, z: float = Z95) -> list[float]:
+    """Wilson score interval of a binomial rate."""
+    if trials == 0:
+        return [0.0, 1.0]
+    p = success / trials
+    denom = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One evaluation episode."""
+
+    table: str  # "table2", "table3" or "sweep"
+    setting: str
+    split: str  # "train" / "test" (or "custom" for --object-dir categories)
+    hardness: str  # "hard" / "easy"
+    category: str
+    scene: str
+    k: int
+    theta_g: float = 0.8
+    object_file: str = ""
+
+    @property
+    def key(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+
+def table2_specs(
+    k: int,
+    scenes: Iterable[str] = SCENES,
+    settings: Iterable[str] = SETTING_LABELS,
+    categories: dict[str, list[str]] | None = None,
+) -> list[TrialSpec]:
+    cats = categories or {"train": SPLITS["hard"]["train"], "test": SPLITS["hard"]["test"]}
+    return [
+        TrialSpec("table2", s, split, "hard", c, sc, i)
+        for s in settings
+        for split, names in cats.items()
+        for c in names
+        for sc in scenes
+        for i in range(k)
+    ]
+
+
+def table3_specs(k: int, thetas: Iterable[float] = THETA_SWEEP) -> list[TrialSpec]:
+    out = []
+    for theta in thetas:
+        for hardness in ("easy", "hard"):
+            for split in ("train", "test"):
+                for c in SPLITS[hardness][split]:
+                    for i in range(k):
+                        out.append(
+                            TrialSpec(
+                                "table3",
+                                "preafford",
+                                split,
+                                hardness,
+                                c,
+                                "multi",
+                                i,
+                                theta_g=float(theta),
+                            )
+                        )
+    return out
+
+
+# ---------------------------------------------------------------------------- running
+
+_POLICY = None
+
+
+def _init_worker(model: str | None, threads: int) -> None:
+    global _POLICY
+    import torch
+
+    from preafford.policy import PreAffordPolicy
+
+    torch.set_num_threads(threads)
+    _POLICY = PreAffordPolicy.load(model or None)
+
+
+def _object_for(spec: TrialSpec, seed: int):
+    from preafford.geometry import make_object
+    from preafford.geometry.meshes import load_object
+
+    if spec.object_file:
+        return load_object(spec.object_file, spec.category, hard=spec.hardness == "hard")
+    return make_object(spec.category, EVAL_SHAPE_OFFSET + spec.k + 1000 * seed)
+
+
+def run_trial(spec: TrialSpec, seed: int) -> dict:
+    """One episode with the worker's policy; never raises (errors are recorded)."""
+    from preafford.geometry import make_scene
+    from preafford.sim import place
+
+    rng = np.random.default_rng([seed, spec.k, sum(map(ord, spec.category + spec.scene))])
+    try:
+        scene = make_scene(spec.scene, int(rng.integers(0, 10_000)))
+        obj = _object_for(spec, seed)
+        feature = scene.features[int(rng.integers(0, len(scene.features)))]
+        state = place(
+            scene,
+            obj,
+            seed=int(rng.integers(0, 2**31 - 1)),
+            near=feature.name,
+            distance=EVAL_DISTANCE,
+        )
+        policy = _POLICY.baseline(spec.setting).with_config(theta_g=spec.theta_g)
+        run = policy.run(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)))
+        pushes = sum(1 for s in run.steps if type(s.action).__name__ == "Push")
+        return {
+            "key": spec.key,
+            "success": run.success,
+            "pregrasped": run.pregrasped,
+            "pushes": pushes,
+            "c2_first": run.steps[0].c2_before if run.steps else None,
+            "error": "",
+        }
+    except Exception as exc:  # noqa: BLE001 - counted as a failed, flagged trial
+        return {
+            "key": spec.key,
+            "success": False,
+            "pregrasped": False,
+            "pushes": 0,
+            "c2_first": None,
+            "error": f"{type(exc).__name__}: {exc}"[:300],
+        }
+
+
+def _run_one(args: tuple[TrialSpec, int]) -> dict:
+    return run_trial(*args)
+
+
+def run_specs(
+    specs: list[TrialSpec],
+    out: Path,
+    model: str | None,
+    seed: int,
+    workers: int,
+    progress: bool = True,
+) -> list[dict]:
+    """Run the specs not yet in OUT/trials.jsonl; return every result for them."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "trials.jsonl"
+    done: dict[str, dict] = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a crash
+            done[r["key"]] = r
+    header = out / "evaluation.json"
+    meta = {"seed": seed, "model": model or "default"}
+    if header.exists() and json.loads(header.read_text()) != meta:
+        raise ValueError(f"{out} holds an evaluation with another seed or model; use a new --out")
+    header.write_text(json.dumps(meta))
+    todo = [s for s in dict.fromkeys(specs) if s.key not in done]
+    workers = max(1, workers or os.cpu_count() or 1)
+    bar = tqdm(total=len(todo), disable=not progress, desc="evaluate", unit="episode")
+    with open(log, "a") as f:
+        if workers == 1:
+            _init_worker(model, 1)
+            results = (run_trial(s, seed) for s in todo)
+            pool = None
+        else:
+            pool = ProcessPoolExecutor(
+                workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(model, 1),
+            )
+            results = pool.map(_run_one, [(s, seed) for s in todo], chunksize=2)
+        wins = 0
+        try:
+            for n, r in enumerate(results, 1):
+                f.write(json.dumps(r) + "\n")
+                f.flush()
+                done[r["key"]] = r
+                wins += r["success"]
+                bar.update(1)
+                bar.set_postfix(success=f"{wins / n:.2f}", refresh=False)
+        finally:
+            bar.close()
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+    return [done[s.key] for s in specs]
+
+
+# ---------------------------------------------------------------------------- tables
+
+
+def _cell(results: list[dict]) -> dict:
+    n = len(results)
+    s = sum(bool(r["success"]) for r in results)
+    return {
+        "success": s,
+        "trials": n,
+        "rate": s / n if n else 0.0,
+        "ci95": wilson(s, n),
+        "errors": sum(bool(r.get("error")) for r in results),
+    }
+
+
+def table2(specs: list[TrialSpec], results: list[dict]) -> dict:
+    """{setting: {split: {scene | "avg": cell}}}; avg pools every trial of the split."""
+    out: dict = {}
+    for spec, r in zip(specs, results, strict=True):
+        out.setdefault(spec.setting, {}).setdefault(spec.split, {}).setdefault(
+            spec.scene, []
+        ).append(r)
+    table: dict = {}
+    for setting, splits in out.items():
+        table[setting] = {}
+        for split, scenes in splits.items():
+            row = {sc: _cell(rs) for sc, rs in scenes.items()}
+            row["avg"] = _cell([r for rs in scenes.values() for r in rs])
+            table[setting][split] = row
+    return table
+
+
+def table3(specs: list[TrialSpec], results: list[dict]) -> dict:
+    """{theta_g: {split: {"G"|"U": {"pregrasp_rate", "success_rate", ...}}}}."""
+    groups: dict = {}
+    for spec, r in zip(specs, results, strict=True):
+        g = "U" if spec.hardness == "hard" else "G"
+        groups.setdefault(f"{spec.theta_g:g}", {}).setdefault(spec.split, {}).setdefault(
+            g, []
+        ).append(r)
+    table: dict = {}
+    for theta, splits in groups.items():
+        table[theta] = {}
+        for split, gs in splits.items():
+            table[theta][split] = {}
+            for g, rs in gs.items():
+                n = len(rs)
+                pre = sum(bool(r["pregrasped"]) for r in rs)
+                cell = _cell(rs)
+                table[theta][split][g] = {
+                    "trials": n,
+                    "pregrasped": pre,
+                    "pregrasp_rate": pre / n if n else 0.0,
+                    "pregrasp_ci95": wilson(pre, n),
+                    "success": cell["success"],
+                    "success_rate": cell["rate"],
+                    "success_ci95": cell["ci95"],
+                }
+    return table
+
+
+PAPER_TABLE2 = {
+    "no_pregrasp": ([2.3, 3.8, 4.3, 3.4, 4.0, 3.6], [6.1, 2.3, 2.9, 5.7, 6.0, 4.6]),
+    "random_direction": ([21.6, 10.3, 6.4, 16.8, 18.1, 14.6], [24.9, 17.2, 12.1, 18.4, 23.0, 19.1]),
+    "center_point": ([32.5, 23.7, 40.5, 39.2, 39.0, 35.0], [25.1, 17.4, 28.0, 30.2, 21.5, 24.4]),
+    "open_loop": ([67.2, 41.5, 58.3, 76.9, 63.6, 61.5], [56.4, 37.3, 62.6, 75.8, 55.4, 57.5]),
+    "preafford": ([81.4, 43.4, 73.1, 83.5, 74.1, 71.1], [83.7, 47.6, 80.5, 83.0, 74.6, 73.9]),
+}
+
+
+def markdown_table2(t2: dict, scenes: Iterable[str] = SCENES) -> str:
+    cols = [*scenes, "avg"]
+    head = (
+        "| Setting | "
+        + " | ".join(f"train {c}" for c in cols)
+        + " | "
+        + " | ".join(f"test {c}" for c in cols)
+        + " |"
+    )
+    lines = [head, "|" + "---|" * (1 + 2 * len(cols))]
+    for setting, label in SETTING_LABELS.items():
+        if setting not in t2:
+            continue
+        cells = []
+        for split in ("train", "test"):
+            row = t2[setting].get(split, {})
+            cells += [f"{100 * row[c]['rate']:.1f}" if c in row else "-" for c in cols]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown_table3(t3: dict) -> str:
+    lines = [
+        "| theta_g | metric | train G | train U | test G | test U |",
+        "|---|---|---|---|---|---|",
+    ]
+    for theta in sorted(t3, key=float):
+        for metric, key in (
+            ("pre-grasping rate", "pregrasp_rate"),
+            ("success rate", "success_rate"),
+        ):
+            cells = [
+                f"{100 * t3[theta].get(sp, {}).get(g, {}).get(key, float('nan')):.1f}"
+                for sp in ("train", "test")
+                for g in ("G", "U")
+            ]
+            lines.append(f"| {theta} | {metric} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def object_dir_categories(root: Path) -> list[tuple[str, str, str, str]]:
+    """(split, hardness, category, file) for every mesh under ROOT/<category>/."""
+    out = []
+    exts = {".obj", ".stl", ".ply", ".glb", ".gltf", ".off"}
+    for cat_dir in sorted(p for p in Path(root).iterdir() if p.is_dir()):
+        cat = cat_dir.name
+        hardness = "easy" if any(cat in SPLITS["easy"][s] for s in SPLITS["easy"]) else "hard"
+        split = next((s for s in ("train", "test") if cat in SPLITS[hardness][s]), "custom")
+        for f in sorted(cat_dir.rglob("*")):
+            if f.suffix.lower() in exts:
+                out.append((split, hardness, cat, str(f)))
+    if not out:
+        raise ValueError(f"{root}: no meshes found (expected ROOT/<category>/<mesh files>)")
+    return out
+
+
+def evaluate(
+    out: Path,
+    model: str | None = None,
+    k: int = 10,
+    workers: int = 0,
+    seed: int = 0,
+    scenes: Iterable[str] = SCENES,
+    settings: Iterable[str] = SETTING_LABELS,
+    table3_k: int | None = None,
+    thetas: Iterable[float] = THETA_SWEEP,
+    object_dir: Path | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run Table II (and Table III unless table3_k == 0); write the JSON tables into OUT."""
+    scenes, settings = list(scenes), list(settings)
+    bad = [s for s in settings if s not in SETTING_LABELS]
+    if bad:
+        raise ValueError(f"unknown settings {bad}: choose from {', '.join(SETTING_LABELS)}")
+    bad = [s for s in scenes if s not in SCENES]
+    if bad:
+        raise ValueError(f"unknown scenes {bad}: choose from {', '.join(SCENES)}")
+    if object_dir is not None:
+        specs = [
+            TrialSpec("table2", s, split, hard, cat, sc, i, object_file=f)
+            for (split, hard, cat, f) in object_dir_categories(object_dir)
+            for s in settings
+            for sc in scenes
+            for i in range(k)
+        ]
+    else:
+        specs = table2_specs(k, scenes, settings)
+    t3_specs = (
+        []
+        if table3_k == 0 or object_dir is not None
+        else table3_specs(table3_k or max(1, k // 2), thetas)
+    )
+    results = run_specs(specs + t3_specs, Path(out), model, seed, workers, progress)
+    t2 = table2(specs, results[: len(specs)])
+    out = Path(out)
+    (out / "table2.json").write_text(json.dumps(t2, indent=2))
+    report = {"table2": t2, "markdown2": markdown_table2(t2, scenes)}
+    if t3_specs:
+        t3 = table3(t3_specs, results[len(specs) :])
+        (out / "table3.json").write_text(json.dumps(t3, indent=2))
+        report.update(table3=t3, markdown3=markdown_table3(t3))
+    return report

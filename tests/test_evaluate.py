@@ -1,0 +1,96 @@
+"""The evaluation protocol end to end with a tiny policy: tables produced, consistent."""
+
+import json
+
+import pytest
+
+from preafford.evaluate import SETTING_LABELS, evaluate, wilson
+from preafford.learning.networks import Module, ModuleConfig
+from preafford.learning.pointnet2 import PointNet2Config
+from preafford.policy import PolicyConfig, PreAffordPolicy
+
+TINY = PointNet2Config(
+    sa_points=(64, 16),
+    sa_radii=(0.1, 0.3),
+    sa_neighbours=(16, 16),
+    sa_mlps=((16, 16, 32), (32, 32, 64)),
+    fp_mlps=((32,), (32,)),
+    out_channels=160,
+)
+
+
+def test_wilson_interval_contains_the_rate_and_narrows():
+    lo, hi = wilson(7, 10)
+    assert lo < 0.7 < hi
+    lo2, hi2 = wilson(70, 100)
+    assert hi2 - lo2 < hi - lo
+    assert wilson(0, 0) == [0.0, 1.0]
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policy")
+    PreAffordPolicy(
+        Module(ModuleConfig(action="push", backbone=TINY)),
+        Module(ModuleConfig(action="grasp", backbone=TINY)),
+        PolicyConfig(n_points=512, max_steps=1),
+    ).save(root)
+    return root
+
+
+def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
+    out = tmp_path / "eval"
+    report = evaluate(
+        out,
+        str(tiny_policy),
+        k=1,
+        workers=1,
+        scenes=["edge"],
+        thetas=(0.8,),
+        table3_k=1,
+        progress=False,
+    )
+    t2 = json.loads((out / "table2.json").read_text())
+    assert set(t2) == set(SETTING_LABELS)
+    for setting, splits in t2.items():
+        assert set(splits) == {"train", "test"}
+        for split, row in splits.items():
+            assert set(row) == {"edge", "avg"}
+            n = 5 if split == "train" else 4
+            assert row["edge"]["trials"] == n == row["avg"]["trials"]
+            for cell in row.values():
+                assert 0 <= cell["success"] <= cell["trials"]
+                assert cell["rate"] == pytest.approx(cell["success"] / cell["trials"])
+                lo, hi = cell["ci95"]
+                assert lo <= cell["rate"] <= hi
+                assert cell["errors"] == 0
+    t3 = json.loads((out / "table3.json").read_text())
+    for split in ("train", "test"):
+        for g in ("G", "U"):
+            cell = t3["0.8"][split][g]
+            assert 0 <= cell["pregrasped"] <= cell["trials"] > 0
+    # The policy that never pre-grasps never pushes.
+    lines = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
+    assert all(r["pushes"] == 0 for r in lines if '"setting": "no_pregrasp"' in r["key"])
+    assert "| Ours |" in report["markdown2"]
+    # Resuming runs nothing new and gives the same tables.
+    n = len(lines)
+    again = evaluate(
+        out,
+        str(tiny_policy),
+        k=1,
+        workers=1,
+        scenes=["edge"],
+        thetas=(0.8,),
+        table3_k=1,
+        progress=False,
+    )
+    assert len((out / "trials.jsonl").read_text().splitlines()) == n
+    assert again["table2"] == report["table2"]
+
+
+def test_evaluate_rejects_unknown_scenes_and_settings(tiny_policy, tmp_path):
+    with pytest.raises(ValueError, match="unknown scenes"):
+        evaluate(tmp_path, str(tiny_policy), k=1, scenes=["moon"], progress=False)
+    with pytest.raises(ValueError, match="unknown settings"):
+        evaluate(tmp_path, str(tiny_policy), k=1, settings=["magic"], progress=False)
