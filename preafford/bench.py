@@ -80,3 +80,35 @@ def bench_collect(trials: int = 40) -> dict:
             report.successes / trials
         )
     return out
+
+
+def bench_infer(model: str | None = None, repeats: int = 10, threads: int = 0) -> dict:
+    """Seconds for the A1 + A2 heatmaps of one 4096-point observation (hierarchy and both
+    backbones included) and for a full plan(); median over ``repeats`` observations."""
+    import torch
+
+    from preafford.geometry import make_object, make_scene
+    from preafford.policy import PreAffordPolicy
+    from preafford.sim import place
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    policy = PreAffordPolicy.load(model)
+    scene, obj = make_scene("edge", 0), make_object("tablet", 0)
+    state = place(scene, obj, seed=0)
+    observations = [policy.observe(scene, obj, state, seed=i) for i in range(repeats + 1)]
+    it = iter(observations)
+
+    def maps() -> None:
+        policy.affordance_maps(next(it))
+
+    heat = _median_time(maps, repeats)
+    it = iter(observations)
+    plan = _median_time(lambda: policy.plan(next(it)), repeats)
+    return {
+        "heatmaps_s": heat,
+        "plan_s": plan,
+        "n_points": policy.config.n_points,
+        "threads": torch.get_num_threads(),
+        "model": model or "default",
+    }

@@ -297,6 +297,18 @@ def data_merge(
     typer.echo(json.dumps({"copied_shards": n, "out": str(out)}))
 
 
+@bench_app.command("infer")
+def bench_infer_cmd(
+    model: Annotated[str, typer.Option(help="Policy directory (default: the shipped one).")] = "",
+    repeats: Annotated[int, typer.Option(help="Observations timed.")] = 10,
+    threads: Annotated[int, typer.Option(help="Torch threads (0 = default).")] = 0,
+) -> None:
+    """Heatmap (A1 + A2) and full plan() seconds for a 4096-point observation (JSON)."""
+    from preafford.bench import bench_infer
+
+    typer.echo(json.dumps(bench_infer(model or None, repeats, threads)))
+
+
 @bench_app.command("collect")
 def bench_collect_cmd(
     trials: Annotated[int, typer.Option(help="Trials of each kind.")] = 40,
