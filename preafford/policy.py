@@ -273,25 +273,32 @@ class PreAffordPolicy:
         return idx[order[:k]]
 
     @torch.no_grad()
-    def push_proposals_at(
-        self, obs: Observation, point_indices, m: int | None = None
-    ) -> list[ScoredPush]:
-        """m1 proposals of P1 at each given point, scored by C1, best first."""
+    def _proposals_at(
+        self,
+        obs: Observation,
+        point_indices,
+        m: int,
+        module: Module,
+        features: torch.Tensor,
+        salt: int,
+        make,
+    ) -> list:
+        """m proposals of ``module``'s P at each point, scored by its C, best first;
+        ``make(point_index, contact, action_values, score)`` builds each result."""
         enc = self.encode(obs)
-        m = m or self.config.pregrasp_proposals
         idx = torch.as_tensor(np.atleast_1d(point_indices), device=self.device).long()
         if idx.numel() == 0:
             return []
-        self._seed(obs, 1 + int(idx[0]))
-        f, p = enc.f_pre[0, idx], enc.xyz[0, idx]
-        props = self.pregrasp.propose(f, p, m, self._gen)
-        scores = self.pregrasp.critic(f, p, props)
-        disp = self.pregrasp.action_space.decode(props).cpu().numpy()
+        self._seed(obs, salt + int(idx[0]))
+        f, p = features[0, idx], enc.xyz[0, idx]
+        props = module.propose(f, p, m, self._gen)
+        scores = module.critic(f, p, props).cpu().numpy()
+        values = module.action_space.decode(props).cpu().numpy()
         out = [
-            ScoredPush(
+            make(
                 int(idx[j]),
                 self._world(enc, int(idx[j])),
-                (float(disp[j, k, 0]), float(disp[j, k, 1])),
+                tuple(float(v) for v in values[j, k]),
                 float(scores[j, k]),
             )
             for j in range(len(idx))
@@ -299,32 +306,33 @@ class PreAffordPolicy:
         ]
         return sorted(out, key=lambda s: -s.score)
 
-    @torch.no_grad()
+    def push_proposals_at(
+        self, obs: Observation, point_indices, m: int | None = None
+    ) -> list[ScoredPush]:
+        """m1 proposals of P1 at each given point, scored by C1, best first."""
+        return self._proposals_at(
+            obs,
+            point_indices,
+            m or self.config.pregrasp_proposals,
+            self.pregrasp,
+            self.encode(obs).f_pre,
+            1,
+            ScoredPush,
+        )
+
     def grasp_proposals_at(
         self, obs: Observation, point_indices, m: int | None = None
     ) -> list[ScoredGrasp]:
         """m2 proposals of P2 at each given point, scored by C2, best first."""
-        enc = self.encode(obs)
-        m = m or self.config.grasp_proposals
-        idx = torch.as_tensor(np.atleast_1d(point_indices), device=self.device).long()
-        if idx.numel() == 0:
-            return []
-        self._seed(obs, 100_003 + int(idx[0]))
-        f, p = enc.f_grasp[0, idx], enc.xyz[0, idx]
-        props = self.grasp_module.propose(f, p, m, self._gen)
-        scores = self.grasp_module.critic(f, p, props)
-        euler = self.grasp_module.action_space.decode(props).cpu().numpy()
-        out = [
-            ScoredGrasp(
-                int(idx[j]),
-                self._world(enc, int(idx[j])),
-                tuple(float(v) for v in euler[j, k]),
-                float(scores[j, k]),
-            )
-            for j in range(len(idx))
-            for k in range(m)
-        ]
-        return sorted(out, key=lambda s: -s.score)
+        return self._proposals_at(
+            obs,
+            point_indices,
+            m or self.config.grasp_proposals,
+            self.grasp_module,
+            self.encode(obs).f_grasp,
+            100_003,
+            ScoredGrasp,
+        )
 
     def grasp_proposals(
         self, obs: Observation, maps: AffordanceMaps | None = None

@@ -3,20 +3,13 @@
 import json
 
 import pytest
+from conftest import TINY_BACKBONE
 
 from preafford.evaluate import SETTING_LABELS, evaluate, wilson
 from preafford.learning.networks import Module, ModuleConfig
-from preafford.learning.pointnet2 import PointNet2Config
 from preafford.policy import PolicyConfig, PreAffordPolicy
 
-TINY = PointNet2Config(
-    sa_points=(64, 16),
-    sa_radii=(0.1, 0.3),
-    sa_neighbours=(16, 16),
-    sa_mlps=((16, 16, 32), (32, 32, 64)),
-    fp_mlps=((32,), (32,)),
-    out_channels=160,
-)
+TINY = TINY_BACKBONE
 
 
 def test_wilson_interval_contains_the_rate_and_narrows():
@@ -52,7 +45,7 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
     )
     t2 = json.loads((out / "table2.json").read_text())
     assert set(t2) == set(SETTING_LABELS)
-    for setting, splits in t2.items():
+    for splits in t2.values():
         assert set(splits) == {"train", "test"}
         for split, row in splits.items():
             assert set(row) == {"edge", "avg"}

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import TINY_BACKBONE
 
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.networks import ModuleConfig
-from preafford.learning.pointnet2 import PointNet2Config
 from preafford.learning.train import (
     TrainConfig,
     push_penalty,
@@ -19,14 +19,7 @@ from preafford.learning.train import (
 )
 from preafford.policy import SETTINGS, PreAffordPolicy
 
-TINY = PointNet2Config(
-    sa_points=(64, 16),
-    sa_radii=(0.1, 0.3),
-    sa_neighbours=(16, 16),
-    sa_mlps=((16, 16, 32), (32, 32, 64)),
-    fp_mlps=((32,), (32,)),
-    out_channels=160,
-)
+TINY = TINY_BACKBONE
 DATA = dict(n_points=256, shard_size=8, shapes_per_category=5, scene_variants=3)
 
 
