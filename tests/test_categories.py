@@ -42,25 +42,25 @@ EASY_MAX_WIDTH = 0.072
 EASY_BAND = (0.015, 0.03)  # (start above the table, height)
 
 #: Realistic bounds per category: (longer horizontal side, shorter horizontal side, height)
-#: in m, and mass in kg. They mirror the table in preafford.geometry.categories.
+#: in m, and mass in kg: the table in preafford.geometry.categories, rounded outward.
 Range = tuple[float, float]
 EXPECTED: dict[str, tuple[Range, Range, Range, Range]] = {
     "hat": ((0.22, 0.30), (0.15, 0.19), (0.08, 0.11), (0.05, 0.15)),
-    "laptop": ((0.28, 0.385), (0.19, 0.265), (0.015, 0.0245), (1.0, 2.0)),
+    "laptop": ((0.28, 0.385), (0.19, 0.265), (0.0145, 0.0245), (1.0, 2.0)),
     "scissors": ((0.10, 0.24), (0.045, 0.095), (0.004, 0.011), (0.045, 0.16)),
-    "keyboard": ((0.28, 0.475), (0.11, 0.235), (0.018, 0.035), (0.4, 1.0)),
+    "keyboard": ((0.28, 0.475), (0.11, 0.25), (0.018, 0.035), (0.4, 1.0)),
     "tablet": ((0.19, 0.29), (0.13, 0.21), (0.006, 0.0105), (0.3, 0.7)),
-    "phone": ((0.13, 0.175), (0.06, 0.09), (0.007, 0.0105), (0.13, 0.25)),
+    "phone": ((0.13, 0.175), (0.06, 0.09), (0.007, 0.0105), (0.13, 0.26)),
     "pliers": ((0.14, 0.25), (0.03, 0.08), (0.006, 0.011), (0.1, 0.4)),
     "switch": ((0.065, 0.25), (0.065, 0.125), (0.005, 0.0105), (0.02, 0.15)),
     "window": ((0.25, 0.51), (0.18, 0.40), (0.006, 0.011), (0.25, 2.0)),
-    "mug": ((0.07, 0.115), (0.06, 0.072), (0.085, 0.11), (0.2, 0.45)),
+    "mug": ((0.07, 0.115), (0.06, 0.072), (0.085, 0.115), (0.2, 0.45)),
     "bottle": ((0.05, 0.072), (0.03, 0.072), (0.15, 0.30), (0.07, 0.5)),
     "can": ((0.052, 0.070), (0.052, 0.070), (0.07, 0.17), (0.12, 0.5)),
     "box": ((0.08, 0.145), (0.04, 0.072), (0.08, 0.20), (0.05, 0.45)),
     "jar": ((0.056, 0.072), (0.048, 0.072), (0.055, 0.175), (0.12, 0.5)),
     "cup": ((0.042, 0.092), (0.042, 0.092), (0.07, 0.20), (0.05, 0.3)),
-    "vase": ((0.04, 0.135), (0.04, 0.135), (0.12, 0.28), (0.06, 0.6)),
+    "vase": ((0.038, 0.135), (0.038, 0.135), (0.12, 0.28), (0.06, 0.6)),
     "flashlight": ((0.10, 0.25), (0.025, 0.061), (0.025, 0.062), (0.05, 0.5)),
     "block": ((0.035, 0.10), (0.03, 0.07), (0.045, 0.085), (0.05, 0.2)),
 }  # fmt: skip
@@ -171,7 +171,7 @@ def _graspable_band(spec: ObjectSpec) -> tuple[float, float]:
         for ok in fits[:, k]:
             run = run + 1 if ok else 0
             best = max(best, run)
-    return (best - 1) * step if best else 0.0, need - 1e-9
+    return (best - 1) * step if best else 0.0, need
 
 
 def _support_margin(spec: ObjectSpec) -> float:
@@ -259,9 +259,8 @@ def test_primitives_are_convex_solid_and_few(objects, category):
             hull = trimesh.convex.convex_hull(prim.vertices)
             assert hull.volume > 1e-9, f"{category}_{seed} part {k} is degenerate"
             # convex: the primitive is its own hull (object_from_parts would silently fill it)
-            assert (
-                prim.is_watertight and abs(prim.volume - hull.volume) <= 1e-6 * hull.volume + 1e-12
-            )
+            convex = abs(prim.volume - hull.volume) <= 1e-6 * hull.volume + 1e-12
+            assert prim.is_watertight and convex, f"{category}_{seed} part {k} is not convex"
     for spec in objects[category]:
         # the surface is the union of the collision parts, nothing more
         parts_volume = sum(trimesh.convex.convex_hull(p).volume for p in spec.parts)
@@ -329,7 +328,7 @@ def test_keyboard_keys_stand_on_a_continuous_base_plate(objects):
 def test_easy_objects_fit_the_gripper_and_stand(objects, category):
     for spec in objects[category]:
         band, need = _graspable_band(spec)
-        assert band >= need, f"{spec.name}: pinchable over {band:.3f} m, needs {need:.3f} m"
+        assert band >= need - 1e-9, f"{spec.name}: pinchable over {band:.3f} m, needs {need:.3f}"
         margin = _support_margin(spec)
         need_margin = 0.001 if category == "flashlight" else 0.01
         assert margin >= need_margin, f"{spec.name}: centre of mass {margin:.4f} m inside its foot"

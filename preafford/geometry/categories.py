@@ -16,40 +16,45 @@ The size ranges are chosen against a Franka-like parallel gripper (finger pads o
   :data:`FLAT_MAX_HEIGHT` thick (phone, tablet, switch plate, window, scissors, pliers) or every
   part rising more than 11 mm above the table belongs to a connected cross-section wider than
   0.09 m in every horizontal direction (laptop, keyboard, the hat's crown, whose top is a broad
-  flattened dome; keys sit on a continuous base plate and rise at most 10 mm above it).
+  flattened dome: sections narrower than 0.085 m span less than 8 mm). Keys sit 1-3 mm apart
+  (no fingertip fits between) on a continuous base plate and rise at most
+  :data:`KEY_MAX_RISE` above it.
 * EASY categories can be pinched top-down: some horizontal width is at most
-  :data:`EASY_MAX_WIDTH` over a 0.03 m tall band starting 0.015 m above the table (for the low
-  flashlight and the smallest blocks, everything from 0.015 m up to 3 mm below their top), and
-  the upright ones stand stably on a flat foot.
+  :data:`EASY_MAX_WIDTH` over a 0.03 m tall band of heights more than 0.015 m above the table
+  (for the flashlight lying on its side, which is lower than 0.048 m, everything from 0.015 m
+  up to 3 mm below its top), and they rest stably: upright on a flat foot, the flashlight
+  settled onto its head rim and tail.
 
-Sizes (m, the generators' documented bounds; length x width x height as the object lies) and
-densities (kg/m^3, effective: shells and part-filled containers are hollow in reality, so the
-density is the one that gives the real object's mass to the solid shape):
+Sizes (m; length x width x height as the object lies; the bounds the generators keep to,
+checked over seeds 0-99) and densities (kg/m^3, effective: shells and part-filled containers are
+hollow in reality, so the density is the one that gives the real object's mass to the solid
+shape; the mass column is what seeds 0-99 give):
 
-==========  ====  ==========================================================  =======  ==========
+==========  ====  ===========================================================  =======  =========
 category    hard  size range (m)                                               density  mass (kg)
-==========  ====  ==========================================================  =======  ==========
-hat         yes   crown 0.17-0.21 x 0.15-0.19 base, 0.08-0.11 tall; brim        45       0.06-0.13
-                  reaches 0.055-0.08 beyond the crown (0.23-0.29 long)
-laptop      yes   0.28-0.38 x 0.19-0.26, closed 0.015-0.024 thick                900      1.0-2.0
-scissors    yes   0.11-0.22 long, 0.03-0.075 wide, 0.004-0.0105 thick          4200     0.05-0.15
-keyboard    yes   0.28-0.47 x 0.11-0.23 (wrist rest), 0.018-0.035 high          600      0.40-1.0
-tablet      yes   0.19-0.285 x 0.13-0.21, 0.006-0.0105 thick incl. camera       1800     0.30-0.70
-phone       yes   0.13-0.17 x 0.06-0.085, 0.007-0.0105 thick incl. camera      2100     0.13-0.25
-pliers      yes   0.14-0.24 long, 0.03-0.08 wide, 0.006-0.0105 thick           5500     0.10-0.35
-switch      yes   plate 0.07-0.25 x 0.08-0.125 (1-3 gangs), 0.005-0.0105 thick  900      0.02-0.20
-window      yes   0.25-0.50 x 0.18-0.40, frame 0.006-0.0105 thick              1500     0.25-2.0
-mug         no    body diameter 0.06-0.072, 0.08-0.11 tall; handle 0.015-0.035   900      0.20-0.42
-bottle      no    body 0.05-0.071 wide, 0.15-0.30 tall                          450      0.07-0.50
-can         no    diameter 0.052-0.068, 0.07-0.17 tall                          850      0.15-0.55
-box         no    0.08-0.14 x 0.04-0.068 footprint, 0.08-0.20 tall              250      0.05-0.50
-jar         no    diameter 0.056-0.072 incl. lid, 0.06-0.14 tall                 950      0.12-0.55
-cup         no    foot 0.042-0.058, rim <= 0.09 diameter, 0.07-0.14 tall         380      0.05-0.25
-vase        no    0.05-0.13 wide, 0.12-0.28 tall, neck <= 0.066 over >= 0.035    400      0.08-0.60
-flashlight  no    0.10-0.25 long, body diameter 0.025-0.045, head <= 0.06       1100     0.05-0.50
-block       no    0.03-0.10 per side, 0.045-0.07 tall (cube, brick, cylinder,    700      0.05-0.35
-                  prism, arch, bridge, frustum)
-==========  ====  ==========================================================  =======  ==========
+==========  ====  ===========================================================  =======  =========
+hat         yes   crown 0.17-0.21 x 0.15-0.19 at its base, 0.08-0.11 tall;          45  0.06-0.12
+                  visor reaching 0.055-0.08 beyond it: 0.23-0.29 long overall
+laptop      yes   0.28-0.38 x 0.19-0.265, closed 0.015-0.024 thick                1000  1.08-1.90
+scissors    yes   0.10-0.24 long, 0.05-0.09 wide, 0.005-0.0105 thick              7800  0.05-0.15
+keyboard    yes   0.29-0.47 x 0.11-0.25 (palm rest), 0.019-0.035 high              600  0.44-0.98
+tablet      yes   0.19-0.29 x 0.13-0.21, 0.006-0.0105 thick with the camera       1800  0.36-0.70
+phone       yes   0.13-0.175 x 0.06-0.09, 0.007-0.0105 thick with the camera      2300  0.15-0.25
+pliers      yes   0.14-0.25 long, 0.035-0.075 wide, 0.007-0.0105 thick            5500  0.11-0.36
+switch      yes   plate 0.08-0.23 x 0.068-0.125 (1-3 gangs), 0.007-0.0105          900  0.02-0.10
+window      yes   0.25-0.50 x 0.18-0.40, frame 0.006-0.0105 thick                 1500  0.33-1.62
+mug         no    body 0.062-0.071 across, 0.085-0.11 tall; 0.07-0.105 long       1000  0.24-0.42
+                  with the handle
+bottle      no    body 0.05-0.071 across (oval: 0.034 thin), 0.15-0.30 tall        450  0.09-0.41
+can         no    0.053-0.069 across, 0.07-0.17 tall                               850  0.12-0.46
+box         no    0.08-0.14 x 0.04-0.068, 0.08-0.20 tall                           250  0.08-0.38
+jar         no    0.05-0.071 across with the lid, 0.055-0.17 tall                  950  0.16-0.45
+cup         no    0.05-0.09 across (foot 0.042-0.058), 0.07-0.20 tall (straw)      450  0.05-0.24
+vase        no    0.04-0.13 across, 0.12-0.28 tall                                 400  0.06-0.56
+flashlight  no    0.10-0.25 long, tube 0.025-0.045 across, head <= 0.06           1100  0.06-0.44
+block       no    0.045-0.10 x 0.03-0.07, 0.045-0.08 tall (cube, brick,            750  0.06-0.18
+                  cylinder/prism, triangular prism, arch, bridge, frustum)
+==========  ====  ===========================================================  =======  =========
 
 Every generator varies proportions and features (key layouts, hinges, loops, brims, frames,
 muntins, handles, lids, bevels, camera bumps, ...) so seeds 0..9 give clearly different shapes,
@@ -69,7 +74,7 @@ from scipy.spatial import ConvexHull
 from preafford.geometry.objects import Category, register
 
 Parts = list[trimesh.Trimesh]
-Generator = Callable[[np.random.Generator], Parts]
+GenerateFn = Callable[[np.random.Generator], Parts]
 T = TypeVar("T")
 
 #: Overlap (m) between primitives that touch, so the union fuses them into one body.
@@ -85,8 +90,10 @@ EASY_MAX_RADIUS = 0.0355
 #: Facets of round primitives.
 ROUND = 28
 SMALL_ROUND = 16
-#: Ring phase that puts a flat facet (not an edge) of a ROUND-gon lying on its side down.
-FACET_DOWN = math.pi / ROUND
+#: Facets of a body lying on its side (coarser, so the facet it rests on is broad enough
+#: for PhysX to settle it), and the ring phase that puts a facet, not an edge, down.
+LYING_ROUND = 20
+FACET_DOWN = math.pi / LYING_ROUND
 #: Most primitives per object (physics speed).
 MAX_PARTS = 40
 
@@ -217,7 +224,7 @@ def _revolve(
     return parts
 
 
-def _revolve_x(profile: Sequence[tuple[float, float]], sections: int = ROUND) -> Parts:
+def _revolve_x(profile: Sequence[tuple[float, float]], sections: int = LYING_ROUND) -> Parts:
     """:func:`_revolve` for a body lying along x: (x, r) profile, a flat facet facing down."""
     ring = _ellipse(1.0, 1.0, sections, phase=math.pi / sections)
     parts = []
@@ -351,7 +358,8 @@ _CROWN_LEVELS = (0.0, 0.2, 0.38, 0.54, 0.67, 0.78, 0.86, 0.92, 0.96, 0.985, 1.0)
 
 
 def _hat(rng: np.random.Generator) -> Parts:
-    """Baseball cap: a flattened-dome crown (one hull) and a visor (1 or 3 thin pieces)."""
+    """Baseball cap: a flattened-dome crown (one hull, optional 5/6 panel seams), a flat,
+    curved (3 pieces) or squared visor, and an optional snap-back strap; no top button."""
     rx = _u(rng, 0.085, 0.105)  # half length (front-back, brim towards +x)
     ry = _u(rng, 0.075, min(0.095, rx - 0.004))
     h = _u(rng, 0.08, 0.11)
@@ -418,9 +426,7 @@ def _hat(rng: np.random.Generator) -> Parts:
         plan = _rounded_rect(x1 - x0, 2 * half, corner, 6, ((x0 + x1) / 2, 0.0))
         parts.append(_prism(plan, 0.0, t))
     if _coin(rng, 0.5):  # the snap-back strap at the back, below pinching height
-        parts.append(
-            _box((0.012, _u(rng, 0.04, 0.065), 0.009), (-rx - lean * 0 + 0.004, 0, 0.0045))
-        )
+        parts.append(_box((0.012, _u(rng, 0.04, 0.065), 0.009), (-rx + 0.004, 0.0, 0.0045)))
     return parts
 
 
@@ -522,20 +528,45 @@ def _scissors(rng: np.random.Generator) -> Parts:
     ht_range = (0.005, 0.0095) if plastic else (max(2 * bt, 0.003), 0.005)
     ht = float(np.clip((_u(rng, 0.07, 0.13) / SCISSORS_DENSITY - blades) / handle_area, *ht_range))
     opening = math.radians(_u(rng, 0.0, 9.0))
+    curve = math.radians(_u(rng, 8.0, 16.0)) if _coin(rng, 0.3) else 0.0
     parts: Parts = []
     for side, (ai, bi), z_blade in ((-1, loops[0], 0.0), (1, loops[1], bt - FUSE)):
         # lever = one blade (towards +x) + the loop on the other side of the pivot (towards -x)
         lever: Parts = []
         off = side * _u(rng, 0.0, 0.002)
-        blade = np.array(
-            [
-                [-_BLADE_ROOT_BACK, off - root_w / 2],
-                [-_BLADE_ROOT_BACK, off + root_w / 2],
-                [blade_len, off + tip_w / 2],
-                [blade_len, off - tip_w / 2],
-            ]
-        )
-        lever.append(_prism(blade, z_blade, z_blade + bt))
+        if curve == 0.0:
+            blade = np.array(
+                [
+                    [-_BLADE_ROOT_BACK, off - root_w / 2],
+                    [-_BLADE_ROOT_BACK, off + root_w / 2],
+                    [blade_len, off + tip_w / 2],
+                    [blade_len, off - tip_w / 2],
+                ]
+            )
+            lever.append(_prism(blade, z_blade, z_blade + bt))
+        else:  # curved (nail) scissors: the outer 40 % of both blades bends the same way
+            xk = 0.6 * blade_len
+            wk = root_w + (tip_w - root_w) * (xk + _BLADE_ROOT_BACK) / (
+                blade_len + _BLADE_ROOT_BACK
+            )
+            root = np.array(
+                [
+                    [-_BLADE_ROOT_BACK, off - root_w / 2],
+                    [-_BLADE_ROOT_BACK, off + root_w / 2],
+                    [xk + 0.002, off + wk / 2],
+                    [xk + 0.002, off - wk / 2],
+                ]
+            )
+            tip = np.array(
+                [
+                    [xk - 0.002, off - wk / 2],
+                    [xk - 0.002, off + wk / 2],
+                    [blade_len, off + tip_w / 2],
+                    [blade_len, off - tip_w / 2],
+                ]
+            )
+            lever.append(_prism(root, z_blade, z_blade + bt))
+            lever += _rotate_z([_prism(tip, z_blade, z_blade + bt)], curve, (xk, off, 0.0))
         ao, bo = ai + rw, bi + rw
         cx, cy = -shank - _BLADE_ROOT_BACK - ao, side * (bo + 0.001)
         segments = (10 if plastic else 8) + (2 if ai > 0.015 else 0)
@@ -602,13 +633,12 @@ _KEYS_NUMPAD = (
     (1, 18.5, 4.0, 1), (2, 18.5, 3.0, 1), (3, 18.5, 3.0, 1), (2, 21.5, 1.0, 2),
     (4, 18.5, 3.0, 1), (5, 18.5, 2.0, 1), (5, 20.5, 1.0, 1), (4, 21.5, 1.0, 2),
 )  # fmt: skip
-_KEYS_ARROWS_COMPACT = (
-    (4, 15.0, 1.0, 1),
-    (5, 14.0, 3.0, 1),
-    (0, 15.25, 1.0, 1),
-    (1, 15.0, 1.0, 2),
-    (3, 15.0, 1.0, 1),
-)
+#: 75 %: the bottom rows' right modifiers shrink to make room for the arrows and a column.
+_KEYS_COMPACT = _KEYS_MAIN[:8] + (
+    (4, 0.0, 2.25, 1), (4, 2.25, 10.0, 1), (4, 12.25, 1.75, 1), (4, 14.0, 1.0, 1),
+    (5, 0.0, 3.75, 1), (5, 3.75, 6.25, 1), (5, 10.0, 3.0, 1), (5, 13.0, 3.0, 1),
+    (0, 15.25, 0.75, 1), (1, 15.0, 1.0, 2), (3, 15.0, 1.0, 2),
+)  # fmt: skip
 #: layout name -> (key blocks, gap in rows between the function row and the main block).
 _KEYBOARD_LAYOUTS: dict[str, tuple[tuple[tuple[float, float, float, float], ...], float]] = {
     "full": (_KEYS_FUNCTION + _KEYS_MAIN + _KEYS_NAV + _KEYS_NUMPAD, 0.5),
@@ -617,7 +647,7 @@ _KEYBOARD_LAYOUTS: dict[str, tuple[tuple[tuple[float, float, float, float], ...]
         0.5,
     ),
     "tenkeyless": (_KEYS_FUNCTION + _KEYS_MAIN + _KEYS_NAV, 0.5),
-    "compact": (_KEYS_FUNCTION + _KEYS_MAIN + _KEYS_ARROWS_COMPACT, 0.15),
+    "compact": (_KEYS_FUNCTION + _KEYS_COMPACT, 0.15),
     "sixty": (_KEYS_MAIN, 0.0),
 }
 #: Highest a key top rises above the base plate (m): below the 11 mm a pad could pinch.
@@ -637,14 +667,19 @@ def _keyboard(rng: np.random.Generator) -> Parts:
     x_units = max(x + w for _, x, w, _ in blocks)
     rows = 6 - first_row + fgap
     kw, kd = x_units * u, rows * u
-    side, back, front = _u(rng, 0.006, 0.02), _u(rng, 0.006, 0.03), _u(rng, 0.006, 0.02)
+    frame = len(blocks) <= 26 and _coin(rng, 0.5)
+    fg, fw = (_u(rng, 0.001, 0.003), _u(rng, 0.003, 0.006)) if frame else (0.0, 0.0)
+    m0 = 0.006 + fg + fw  # the plate's margin round the keys (and their bezel)
+    side, back, front = _u(rng, m0, m0 + 0.014), _u(rng, m0, m0 + 0.024), _u(rng, m0, m0 + 0.014)
+    media = int(rng.integers(3, 7)) if len(blocks) <= 26 and _coin(rng, 0.35) else 0
+    if media:  # a row of round media buttons in the plate's back margin
+        back = max(back, m0 + 0.016)
     front = max(front, 0.112 - kd - back)  # the short side is at least 0.11 m deep
     w, d = kw + 2 * side, kd + back + front
     wrist = _coin(rng, 0.3)
     wrist_d = _u(rng, 0.04, 0.07) if wrist else 0.0
-    frame = len(blocks) <= 26 and _coin(rng, 0.5)
     tilt = math.radians(_u(rng, 2.0, 5.0)) if _coin(rng, 0.5) else 0.0
-    mass = _u(rng, 0.5, 0.88)
+    mass = _u(rng, 0.5, 0.8)
     hb = float(np.clip(mass / (KEYBOARD_DENSITY * w * (d + 0.6 * wrist_d)), 0.012, 0.024))
     hb = min(hb, 0.0345 - rise - (d + wrist_d) * math.sin(tilt))
     hb = max(hb, 0.0185 - rise)
@@ -672,13 +707,16 @@ def _keyboard(rng: np.random.Generator) -> Parts:
         foot = _rounded_rect(ex, ey, 0.001, 2, (cx, cy))
         top = _rounded_rect(ex - 2 * taper, ey - 2 * taper, 0.001, 2, (cx, cy))
         parts.append(_loft([(foot, hb - FUSE), (top, hb + rise)]))
+    for k in range(media):  # behind the keys (and their bezel), in the back margin
+        centre = (x0 + kw - (k + 0.5) * 0.016, y0 + fg + fw + 0.008)
+        parts.append(_frustum(0.005, 0.0045, hb - FUSE, hb + 0.5 * rise, SMALL_ROUND, centre))
     if layout == "full" and _coin(rng, 0.6):  # a volume knob over the numpad's indicator area
         r = _u(rng, 0.006, 0.009)
         parts.append(
             _frustum(r, r, hb - FUSE, hb + rise, SMALL_ROUND, (x0 + 20.5 * u, y0 - 0.5 * u))
         )
     if frame:  # a raised bezel around the keys, 1-3 mm away from them
-        fg, fw, fh = _u(rng, 0.001, 0.003), _u(rng, 0.003, 0.006), rise * _u(rng, 0.4, 0.8)
+        fh = rise * _u(rng, 0.4, 0.8)
         ow, od = kw + 2 * (fg + fw), kd + 2 * (fg + fw)
         cxk, cyk = x0 + kw / 2, y0 - kd / 2
         for sy in (-1, 1):
@@ -992,9 +1030,7 @@ def _switch(rng: np.random.Generator) -> Parts:
                     [-0.003, 0.004 + up * 0.004],
                 ]
             )
-            parts.append(
-                _loft([(lever * [1, 1], tp), (lever * [0.8, 1.0] + [0, up * 0.002], tp + lever_h)])
-            )
+            parts.append(_loft([(lever, tp), (lever * [0.8, 1.0] + [0, up * 0.002], tp + lever_h)]))
         else:
             n = 1 if kind == "rocker" else 2
             rw = (_u(rng, 0.031, 0.034) if style == "us" else _u(rng, 0.048, 0.055)) / n
@@ -1555,7 +1591,7 @@ def _flashlight(rng: np.random.Generator) -> Parts:
     n_rings = int(rng.integers(0, 4))
     for k in range(n_rings):  # grip rings
         x = tl + (length - hl - tl) * (k + 1) / (n_rings + 1)
-        parts.append(_cylinder(rb + 0.0008, 0.004, (x, 0.0, 0.0), "x", phase=FACET_DOWN))
+        parts.append(_cylinder(rb + 0.0008, 0.004, (x, 0.0, 0.0), "x", LYING_ROUND, FACET_DOWN))
     tail = [(0.0, rb * 0.9), (0.002, rb + 0.0006), (tl, rb + 0.0006)]  # chamfered tail cap
     parts += _revolve_x(tail)
     if _coin(rng, 0.5):  # pocket clip on top
@@ -1612,11 +1648,11 @@ def _block(rng: np.random.Generator) -> Parts:
         return parts
     if shape == "cylinder":
         n = _pick(rng, (ROUND, 6, 8, 5))
-        r, h = _u(rng, 0.021, 0.03), _u(rng, 0.046, 0.08)
+        r, h = _u(rng, 0.025, 0.031), _u(rng, 0.048, 0.08)
         return [_prism(_ellipse(r, r, n), 0.0, h)]
     if shape == "frustum":
-        r0, h = _u(rng, 0.026, 0.032), _u(rng, 0.05, 0.07)
-        return [_frustum(r0, r0 * _u(rng, 0.5, 0.8), 0.0, h, _pick(rng, (ROUND, 4, 6)))]
+        r0, h = _u(rng, 0.029, 0.035), _u(rng, 0.05, 0.07)
+        return [_frustum(r0, r0 * _u(rng, 0.55, 0.8), 0.0, h, _pick(rng, (ROUND, 6, 8)))]
     if shape == "prism":  # triangular prism lying on a rectangular face, ridge up
         w, h, lng = _u(rng, 0.045, 0.06), _u(rng, 0.046, 0.06), _u(rng, 0.07, 0.09)
         apex = _u(rng, -0.3, 0.3) * w  # isosceles or skewed
@@ -1625,7 +1661,7 @@ def _block(rng: np.random.Generator) -> Parts:
         return [_hull(pts)]
     lng, d, h = _u(rng, 0.07, 0.1), _u(rng, 0.03, 0.045), _u(rng, 0.045, 0.065)
     if shape == "bridge":  # rectangular opening: two legs and a beam
-        ow, oh = lng * _u(rng, 0.3, 0.45), h * _u(rng, 0.4, 0.6)
+        ow, oh = lng * _u(rng, 0.3, 0.4), h * _u(rng, 0.4, 0.6)
         leg = (lng - ow) / 2
         return [
             _box((leg, d, h), (-(lng - leg) / 2, 0.0, h / 2)),
@@ -1668,7 +1704,7 @@ VASE_MAX_VOLUME = 0.0014
 #: Tallest a cup may be, straw included (m).
 CUP_MAX_HEIGHT = 0.2
 
-_SPECS: tuple[tuple[str, bool, float, Generator, tuple[float, float, float], str], ...] = (
+_SPECS: tuple[tuple[str, bool, float, GenerateFn, tuple[float, float, float], str], ...] = (
     ("hat", True, 45.0, _hat, (0.20, 0.35, 0.60), "baseball cap, crown on the table, visor out"),
     ("laptop", True, LAPTOP_DENSITY, _laptop, (0.55, 0.56, 0.60), "closed laptop lying flat"),
     ("scissors", True, SCISSORS_DENSITY, _scissors, (0.80, 0.25, 0.25), "scissors lying flat"),

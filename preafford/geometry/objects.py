@@ -198,10 +198,22 @@ def _union(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     try:
         out = trimesh.boolean.union(meshes, engine="manifold")
         if out.is_watertight and len(out.faces) > 0:
-            return out
+            return _drop_slivers(out)
     except Exception:  # noqa: BLE001 - any failure of the optional engine falls back
         pass
     return trimesh.util.concatenate(meshes)
+
+
+#: Shells of a union smaller than this (m^3) are numerical debris where faces coincided.
+SLIVER_VOLUME = 1e-9
+
+
+def _drop_slivers(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    bodies = mesh.split(only_watertight=False)
+    keep = [b for b in bodies if abs(b.volume) >= SLIVER_VOLUME]
+    if len(keep) == len(bodies) or not keep:
+        return mesh
+    return keep[0] if len(keep) == 1 else trimesh.util.concatenate(keep)
 
 
 def make_object(category: str, seed: int = 0) -> ObjectSpec:
