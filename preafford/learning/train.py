@@ -5,6 +5,7 @@ Grasp module (2), from grasp trials:
   stage "critic": the shared backbone, C2 (binary cross-entropy on grasp success,
   classes reweighted to the dataset's target success share) and P2 (the cVAE's geometric
   loss + KL on the successful trials of each batch) train together;
+  stage "proposal": P2 alone on the frozen backbone, on batches of successful trials;
   stage "affordance": A2 on a frozen backbone, L1 to a_hat = the mean C2 score of
   n proposals of P2 at the point (eq. for A_i).
 
@@ -89,8 +90,11 @@ class TrainConfig:
 
     #: Module architecture (action space, backbone widths, heads).
     module: ModuleConfig = field(default_factory=ModuleConfig)
-    #: Steps of the critic + proposal stage and of the affordance stage.
+    #: Steps of the critic + proposal stage, of the proposal refinement on the frozen
+    #: backbone (batches of successful trials only: in the first stage only ~1 in 4
+    #: samples of a batch trains P), and of the affordance stage.
     critic_steps: int = 1500
+    proposal_steps: int = 300
     affordance_steps: int = 400
     #: Observations per batch.
     batch_size: int = 16
@@ -295,6 +299,15 @@ def _features_at(module: Module, xyz, feats, h, idx: Tensor) -> tuple[Tensor, Te
     return f[rows, idx], xyz[rows, idx]
 
 
+def _freeze_all_but(module: Module, head: str) -> None:
+    """Eval mode (frozen batch-norm statistics) with gradients for one head only."""
+    module.eval()
+    for p in module.parameters():
+        p.requires_grad_(False)
+    for p in module.head_parameters(head):
+        p.requires_grad_(True)
+
+
 def _sample_affordance_points(obj: Tensor, gen: np.random.Generator) -> Tensor:
     """(B, N) object flags -> (B, K) indices: object points first, then environment."""
     out = []
@@ -348,8 +361,13 @@ def train_module(
         pos_weight = torch.tensor(float(w), device=dev)
     metrics: dict = {}
 
-    def batch(angle_on: bool):
-        idx = gen.integers(0, len(data), cfg.batch_size)
+    successful = np.flatnonzero(success)
+
+    def batch(angle_on: bool, only_successes: bool = False):
+        if only_successes:
+            idx = successful[gen.integers(0, len(successful), cfg.batch_size)]
+        else:
+            idx = gen.integers(0, len(data), cfg.batch_size)
         angle = (
             gen.uniform(-math.pi, math.pi, cfg.batch_size) if (cfg.rotate and angle_on) else None
         )
@@ -402,15 +420,37 @@ def train_module(
             if step % cfg.checkpoint_every == 0 or step == cfg.critic_steps:
                 run.save(opt)
         bar.close()
+        run.state.update(stage="proposal", step=0)
+        run.save(None)
+
+    if run.state["stage"] == "proposal":
+        _freeze_all_but(module, "proposal")
+        opt = run.optimizer(module.head_parameters("proposal"))
+        bar = tqdm(
+            total=cfg.proposal_steps,
+            initial=run.state["step"],
+            disable=not progress,
+            desc=f"{space_name}: proposal",
+        )
+        while run.state["step"] < cfg.proposal_steps and len(successful):
+            xyz, feats, h, obj, contact, act, idx = batch(True, only_successes=True)
+            with torch.no_grad():
+                f_c, p_c = _features_at(module, xyz, feats, h, contact)
+            loss = module.proposal_loss(f_c, p_c, space.encode(act), tgen)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            run.state["step"] += 1
+            bar.update(1)
+            bar.set_postfix(proposal=f"{loss.item():.3f}", refresh=False)
+            if run.state["step"] % cfg.checkpoint_every == 0:
+                run.save(opt)
+        bar.close()
         run.state.update(stage="affordance", step=0)
         run.save(None)
 
     if run.state["stage"] == "affordance":
-        module.eval()  # frozen backbone (batch-norm statistics too)
-        for p in module.parameters():
-            p.requires_grad_(False)
-        for p in module.head_parameters("affordance"):
-            p.requires_grad_(True)
+        _freeze_all_but(module, "affordance")
         opt = run.optimizer(module.head_parameters("affordance"))
         bar = tqdm(
             total=cfg.affordance_steps,
