@@ -47,6 +47,7 @@ __all__ = [
     "Selection",
     "StepResult",
     "WorldView",
+    "pick_point",
 ]
 
 #: Largest seed accepted from the UI (seeds feed numpy's SeedSequence).
@@ -147,6 +148,7 @@ class WorldView:
 
     version: int
     world_id: int  # changes when the scene or the object changes
+    session_id: int  # changes with every new session (placement, load, resume, recording)
     mode: str  # "live" or "browse"
     scene: SceneSpec
     obj: ObjectSpec
@@ -177,10 +179,6 @@ class WorldView:
         if self.c2_hat >= self.theta_g:
             return "graspable: grasp directly"
         return "pre-grasp needed"
-
-    @property
-    def can_undo(self) -> bool:
-        return self.mode == "live" and any(h.kind != "undo" and not h.undone for h in self.history)
 
 
 # --------------------------------------------------------------------------- validation
@@ -227,6 +225,28 @@ def check_push_vector(dx: object, dy: object) -> tuple[float, float]:
     return float(d[0]), float(d[1])
 
 
+def pick_point(
+    points: np.ndarray, origin: Sequence[float], direction: Sequence[float]
+) -> int | None:
+    """The point a ray picks: of the points within PICK_RADIUS of the ray (in front of its
+    origin), those within PICK_DEPTH_SLAB of the front-most one compete on their distance
+    to the ray. None when no point is near the ray. ValueError for a bad ray."""
+    o = _finite(origin, 3, "ray origin")
+    d = _finite(direction, 3, "ray direction")
+    norm = float(np.linalg.norm(d))
+    if norm < 1e-9:
+        raise ValueError("ray direction must be non-zero")
+    d = d / norm
+    rel = np.asarray(points, np.float64) - o
+    t = rel @ d
+    perp = np.linalg.norm(rel - t[:, None] * d, axis=1)
+    near = np.flatnonzero((perp <= PICK_RADIUS) & (t > 0))
+    if len(near) == 0:
+        return None
+    front = near[t[near] <= t[near].min() + PICK_DEPTH_SLAB]
+    return int(front[np.argmin(perp[front])])
+
+
 # --------------------------------------------------------------------------- text
 
 
@@ -263,13 +283,17 @@ class Controller:
         object_file: Path | str | None = None,
         recordings_dir: Path | str = Path("recordings"),
         meta: dict | None = None,
+        recording: Session | None = None,
     ) -> None:
+        """``recording`` (from read_session): start by browsing it instead of building
+        (scene, category, seed)."""
         self.policy = policy
         self.recordings_dir = Path(recordings_dir)
         self.meta = dict(meta or {})
         self._lock = threading.RLock()
         self._version = 0
         self._world_id = 0
+        self._session_id = 0
         self._file_obj: ObjectSpec | None = None
         if object_file is not None:
             self._file_obj = self._load_file_object(Path(object_file), category)
@@ -287,7 +311,10 @@ class Controller:
         self._push_score: float | None = None
         self._last_step: StepResult | None = None
         self._obs_count = 0
-        self.load_world(scene, FILE_OBJECT if object_file is not None else category, seed)
+        if recording is not None:
+            self.open_recording(recording)
+        else:
+            self.load_world(scene, FILE_OBJECT if object_file is not None else category, seed)
 
     # ------------------------------------------------------------------ world
     @staticmethod
@@ -324,7 +351,7 @@ class Controller:
                 obj = self._file_obj
             else:
                 obj = make_object(category, seed_i)
-            state = place(scene_spec, obj, seed=seed_i)
+            state = _place(scene_spec, obj, seed_i)
             self._scene_name, self._object_key, self._seed = scene, category, seed_i
             self._scene, self._obj = scene_spec, obj
             self._world_id += 1
@@ -341,13 +368,14 @@ class Controller:
                     seed_i = 0
             else:
                 seed_i = check_seed(placement_seed, "placement seed")
-            state = place(self._scene, self._obj, seed=seed_i)
+            state = _place(self._scene, self._obj, seed_i)
             self._start_session(state, placement_seed=seed_i, extra_meta={})
             return self._view()
 
     def _start_session(self, state: ObjectState, placement_seed: int, extra_meta: dict) -> None:
         """Fresh recording, undo stack and history starting at ``state``."""
         self._close_recorder()
+        self._session_id += 1
         self._mode = "live"
         self._session = None
         self._placement_seed = placement_seed
@@ -423,29 +451,17 @@ class Controller:
         return frame
 
     def select_ray(self, origin: Sequence[float], direction: Sequence[float]) -> WorldView:
-        """Select the observed point a click ray hits: among the points within PICK_RADIUS
-        of the ray, the front-most surface's point nearest the ray. It must be an object
-        point; an environment point or empty space raises ValueError saying so."""
-        o = _finite(origin, 3, "ray origin")
-        d = _finite(direction, 3, "ray direction")
-        norm = float(np.linalg.norm(d))
-        if norm < 1e-9:
-            raise ValueError("ray direction must be non-zero")
-        d = d / norm
+        """Select the observed point a click ray hits (see :func:`pick_point`). It must be
+        an object point; an environment point or empty space raises ValueError saying so."""
         with self._lock:
             frame = self._live_frame("select a contact point")
             if frame.obs is None:
                 raise ValueError("there is no observation to pick from")
-            rel = frame.obs.points.astype(np.float64) - o
-            t = rel @ d
-            perp = np.linalg.norm(rel - t[:, None] * d, axis=1)
-            near = np.flatnonzero((perp <= PICK_RADIUS) & (t > 0))
-            if len(near) == 0:
+            index = pick_point(frame.obs.points, origin, direction)
+            if index is None:
                 raise ValueError(
                     "no observed point there: click on the coloured points of the object"
                 )
-            front = near[t[near] <= t[near].min() + PICK_DEPTH_SLAB]
-            index = int(front[np.argmin(perp[front])])
             return self._select(frame, index)
 
     def select_index(self, index: object) -> WorldView:
@@ -700,6 +716,7 @@ class Controller:
         with self._lock:
             self._check_open()
             self._close_recorder()
+            self._session_id += 1
             self._session = session
             self._mode = "browse"
             self._scene, self._obj = session.scene, session.obj
@@ -798,6 +815,7 @@ class Controller:
         return WorldView(
             version=self._version,
             world_id=self._world_id,
+            session_id=self._session_id,
             mode=self._mode,
             scene=self._scene,
             obj=self._obj,
@@ -852,6 +870,14 @@ class Controller:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _place(scene: SceneSpec, obj: ObjectSpec, seed: int) -> ObjectState:
+    """place(), with "no valid drop found" as a ValueError the user can act on."""
+    try:
+        return place(scene, obj, seed=seed)
+    except RuntimeError as exc:
+        raise ValueError(f"{exc}: try another seed or object") from exc
 
 
 def _logged_flags(d: dict) -> tuple[str, ...]:
