@@ -82,15 +82,19 @@ class CollectConfig:
     near_feature_share: float = 0.8
     #: Grasp trials: share whose object is first pushed towards the nearest feature, for
     #: hard objects (which need it to become graspable) and easy ones (which mostly topple).
-    pushed_share: float = 0.75
+    pushed_share: float = 0.9
     pushed_share_easy: float = 0.2
     #: Grasp trials: share of the pushed ones placed with the object's long axis along the
     #: push (the states in which flat objects become graspable); the rest have random yaw.
-    aligned_share: float = 0.5
+    aligned_share: float = 0.7
     #: Grasp trials: share of axis-aligned grasps (first collision-free of the object's
     #: axis grasps), of near-vertical top-down grasps, the rest from the hemisphere.
     axis_share: float = 0.4
     vertical_share: float = 0.2
+    #: The same shares for hard objects, whose only successes are axis grasps at an
+    #: overhang or a raised end (top-down grasps never lift a flat object).
+    axis_share_hard: float = 0.7
+    vertical_share_hard: float = 0.05
     #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
     feature_share: float = 0.3
     #: Pre-grasp placement: distance range (m) of the object from the feature.
@@ -122,8 +126,11 @@ class CollectConfig:
             )
         object.__setattr__(self, "scenes", tuple(self.scenes))
         object.__setattr__(self, "categories", tuple(self.categories))
-        if self.axis_share + self.vertical_share > 1.0:
-            raise ValueError("CollectConfig.axis_share + vertical_share must be <= 1")
+        if (
+            self.axis_share + self.vertical_share > 1.0
+            or self.axis_share_hard + self.vertical_share_hard > 1.0
+        ):
+            raise ValueError("CollectConfig axis_share + vertical_share must be <= 1")
         for name in (
             "near_feature_share",
             "pushed_share",
@@ -289,9 +296,14 @@ def sample_training_grasp(
 ) -> tuple[str, int, Grasp]:
     """Draw a grasp from the collection mixture: (sampler name, point index, grasp)."""
     u = rng.uniform()
-    if u < cfg.axis_share:
+    axis, vertical = (
+        (cfg.axis_share_hard, cfg.vertical_share_hard)
+        if obj.hard
+        else (cfg.axis_share, cfg.vertical_share)
+    )
+    if u < axis:
         return ("axis", *_axis_grasp_at(scene, obj, state, obs, rng))
-    if u < cfg.axis_share + cfg.vertical_share:
+    if u < axis + vertical:
         return ("vertical", *_vertical_grasp_at(obs, rng))
     obj_idx = np.flatnonzero(obs.is_object)
     idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
