@@ -194,7 +194,7 @@ def run_specs(
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    from tqdm import tqdm
+    from preafford.progress import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     log = out / "trials.jsonl"

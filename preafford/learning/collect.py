@@ -573,14 +573,13 @@ def collect(
     import os
     import time
 
-    from tqdm import tqdm
-
     from preafford.learning.dataset import (
         contiguous_chunks,
         init_dataset,
         missing_indices,
         write_shard,
     )
+    from preafford.progress import tqdm
 
     if trials < 1 or start < 0:
         raise ValueError("--trials must be >= 1 and --start >= 0")

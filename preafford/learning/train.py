@@ -45,12 +45,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import Tensor
-from tqdm import tqdm
 
 from preafford.learning.checkpoint import load_module, save_module
 from preafford.learning.dataset import TrialStore
 from preafford.learning.networks import Module, ModuleConfig, input_features
 from preafford.learning.pointnet2 import Hierarchy, PointNet2Config, build_hierarchy, collate
+from preafford.progress import tqdm
 
 #: Shapes with shape % VAL_MODULO == VAL_REMAINDER are held out for validation.
 VAL_MODULO = 5
