@@ -61,6 +61,8 @@ PENALTY_DISPLACEMENT_SCALE = 0.15
 PENALTY_ROTATION_SCALE = 1.0
 #: A push is successful when the graspability rises by more than this.
 PUSH_SUCCESS_RISE = 0.4
+#: When no push passes that bar, P1 trains on this share of best-rewarded pushes.
+FALLBACK_PUSH_SHARE = 0.1
 #: A successful validation action is covered when one of 20 proposals lies within this
 #: geometric loss of it: 0.05 m for a push ((0.05 / 0.2)^2 in normalised units), 20
 #: degrees for a grasp (chordal 4 (1 - cos 20 deg)).
@@ -711,11 +713,21 @@ def train_pregrasp(
         labels = relay_labels(grasp_module, dirs, relay, cfg.device, progress)
         labels_file.write_text(json.dumps(labels))
     examples = load_pregrasp_examples(dirs, labels)
+    rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
+    if not any(e.success for e in examples):
+        # No push passed the paper's bar (a weak grasp module): P1 then learns from the
+        # best-rewarded safe pushes instead of staying untrained.
+        rewards = np.array([e.label for e in examples])
+        cut = max(float(np.quantile(rewards, 1 - FALLBACK_PUSH_SHARE)), 1e-6)
+        for e in examples:
+            e.success = bool(e.label >= cut)
+        rule = f"fallback: reward >= {cut:.4f} (top {FALLBACK_PUSH_SHARE:.0%})"
     meta = {
         "data": [str(d) for d in dirs],
         "trials": len(examples),
         "grasp_model": str(grasp_model),
         "push_success_share": float(np.mean([e.success for e in examples])),
+        "push_success_rule": rule,
         "relay": asdict(relay),
     }
     metrics = train_module(examples, cfg, out, meta, progress, validate_module)
