@@ -39,6 +39,7 @@ from preafford.policy import AffordanceMaps, PreAffordPolicy, RunStep, ScoredGra
 from preafford.record import RecordingError, Session, SessionRecorder
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, place, push
 from preafford.sim.camera import Observation
+from preafford.sim.state import finite_vector
 
 __all__ = [
     "FLAG_NAMES",
@@ -184,16 +185,7 @@ class WorldView:
 # --------------------------------------------------------------------------- validation
 
 
-def _finite(values: Sequence[float], n: int, what: str) -> np.ndarray:
-    try:
-        arr = np.asarray(values, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be {n} numbers, got {values!r}") from exc
-    if arr.shape != (n,):
-        raise ValueError(f"{what} must be {n} numbers, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be finite numbers, got {arr.tolist()}")
-    return arr
+_finite = finite_vector
 
 
 def check_seed(value: object, what: str = "seed") -> int:

@@ -213,24 +213,27 @@ def load_grasp_examples(dirs: list[Path]) -> list[Example]:
     store = TrialStore(dirs)
     if store.kind != "grasp":
         raise ValueError(f"{dirs}: expected grasp trials, got {store.kind}")
-    out = []
-    for i, m in enumerate(store.meta):
-        if m.get("start_in_collision") and not m.get("success"):
-            pass  # still a failure example: the critic must learn it
-        a = store.arrays(i, ["points", "normals", "is_object"])
-        out.append(
-            Example(
-                a["points"].astype(np.float32),
-                a["normals"].astype(np.float32),
-                a["is_object"].astype(bool),
-                int(m["contact_index"]),
-                np.asarray(m["euler"], np.float32),
-                float(m["success"]),
-                bool(m["success"]),
-                (m["category"], int(m["shape"])),
-            )
-        )
-    return out
+    return [
+        _example(store, i, "", m["euler"], float(m["success"]), bool(m["success"]), m)
+        for i, m in enumerate(store.meta)
+    ]
+
+
+def _example(
+    store: TrialStore, i: int, prefix: str, action, label: float, success: bool, meta: dict
+) -> Example:
+    """Trial ``i``'s observation (array keys with ``prefix``) with its action and label."""
+    a = store.arrays(i, [f"{prefix}points", f"{prefix}normals", f"{prefix}is_object"])
+    return Example(
+        a[f"{prefix}points"].astype(np.float32),
+        a[f"{prefix}normals"].astype(np.float32),
+        a[f"{prefix}is_object"].astype(bool),
+        int(meta["contact_index"]),
+        np.asarray(action, np.float32),
+        label,
+        success,
+        (meta["category"], int(meta["shape"])),
+    )
 
 
 # ---------------------------------------------------------------------------- training
@@ -664,23 +667,18 @@ def push_penalty(meta: dict) -> float:
 def load_pregrasp_examples(dirs: list[Path], labels: list[dict]) -> list[Example]:
     store = TrialStore(dirs)
     by_index = {r["index"]: r for r in labels}
-    out = []
-    for i, m in enumerate(store.meta):
-        r = by_index[m["index"]]
-        a = store.arrays(i, ["before_points", "before_normals", "before_is_object"])
-        out.append(
-            Example(
-                a["before_points"].astype(np.float32),
-                a["before_normals"].astype(np.float32),
-                a["before_is_object"].astype(bool),
-                int(m["contact_index"]),
-                np.asarray(m["displacement"], np.float32),
-                float(r["reward"]),
-                bool(r["success"]),
-                (m["category"], int(m["shape"])),
-            )
+    return [
+        _example(
+            store,
+            i,
+            "before_",
+            m["displacement"],
+            float(by_index[m["index"]]["reward"]),
+            bool(by_index[m["index"]]["success"]),
+            m,
         )
-    return out
+        for i, m in enumerate(store.meta)
+    ]
 
 
 def train_grasp(dirs: list[Path], out: Path, cfg: TrainConfig, progress: bool = True) -> dict:

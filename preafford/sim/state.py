@@ -12,16 +12,22 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
-def _vec(values, n: int, what: str) -> tuple[float, ...]:
+def finite_vector(values, n: int, what: str) -> np.ndarray:
+    """``values`` as a float64 array of exactly ``n`` finite numbers, or a ValueError
+    that names ``what`` and says what is wrong."""
     try:
         arr = np.asarray(values, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what} must be {n} numbers, got {values!r}") from exc
     if arr.shape != (n,):
-        raise ValueError(f"{what} must be {n} numbers, got shape {arr.shape}")
+        raise ValueError(f"{what} must be {n} numbers, got {arr.size}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
-    return tuple(float(v) for v in arr)
+        raise ValueError(f"{what} must be finite numbers, got {arr.tolist()}")
+    return arr
+
+
+def _vec(values, n: int, what: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in finite_vector(values, n, what))
 
 
 @dataclass(frozen=True)
