@@ -122,6 +122,10 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
         assert r["reward"] == pytest.approx(r["penalty"] * (r["c2_after"] - r["c2_before"]))
         assert r["success"] == (r["penalty"] > 0 and r["c2_after"] - r["c2_before"] > 0.4)
     assert "critic_l1" in summary["metrics"]
+    # P1 always has examples: the paper's successes, or the best-rewarded safe pushes.
+    assert summary["push_success_share"] > 0
+    rule = summary["push_success_rule"]
+    assert rule.startswith("safe") == any(r["success"] for r in labels)
     assert (tmp_path / "pre" / "module" / "weights.safetensors").exists()
 
 
