@@ -304,6 +304,38 @@ def _features_at(module: Module, xyz, feats, h, idx: Tensor) -> tuple[Tensor, Te
     return f[rows, idx], xyz[rows, idx]
 
 
+def _affordance_targets(
+    module: Module, fk: Tensor, pk: Tensor, on_object: Tensor, gen: torch.Generator
+) -> Tensor:
+    """a_hat: the mean critic score of n proposals, in [0, 1], and 0 off the object."""
+    target = module.affordance_labels(fk, pk, generator=gen)
+    if module.action_space.critic_output == "value":
+        target = target.clamp(0.0, 1.0)
+    return torch.where(on_object, target, torch.zeros_like(target))
+
+
+def _head_stage(
+    run: _Run, module: Module, head: str, steps: int, loss_fn, progress: bool, space_name: str
+) -> None:
+    """Train one head on the frozen backbone for ``steps`` (resumable) steps."""
+    _freeze_all_but(module, head)
+    opt = run.optimizer(module.head_parameters(head))
+    bar = tqdm(
+        total=steps, initial=run.state["step"], disable=not progress, desc=f"{space_name}: {head}"
+    )
+    while run.state["step"] < steps:
+        loss = loss_fn()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        run.state["step"] += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss.item():.3f}", refresh=False)
+        if run.state["step"] % run.cfg.checkpoint_every == 0:
+            run.save(opt)
+    bar.close()
+
+
 def _freeze_all_but(module: Module, head: str) -> None:
     """Eval mode (frozen batch-norm statistics) with gradients for one head only."""
     module.eval()
@@ -429,62 +461,33 @@ def train_module(
         run.save(None)
 
     if run.state["stage"] == "proposal":
-        _freeze_all_but(module, "proposal")
-        opt = run.optimizer(module.head_parameters("proposal"))
-        bar = tqdm(
-            total=cfg.proposal_steps,
-            initial=run.state["step"],
-            disable=not progress,
-            desc=f"{space_name}: proposal",
-        )
-        while run.state["step"] < cfg.proposal_steps and len(successful):
-            xyz, feats, h, obj, contact, act, idx = batch(True, only_successes=True)
+
+        def proposal_loss() -> Tensor:
+            xyz, feats, h, _, contact, act, _ = batch(True, only_successes=True)
             with torch.no_grad():
                 f_c, p_c = _features_at(module, xyz, feats, h, contact)
-            loss = module.proposal_loss(f_c, p_c, space.encode(act), tgen)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            run.state["step"] += 1
-            bar.update(1)
-            bar.set_postfix(proposal=f"{loss.item():.3f}", refresh=False)
-            if run.state["step"] % cfg.checkpoint_every == 0:
-                run.save(opt)
-        bar.close()
+            return module.proposal_loss(f_c, p_c, space.encode(act), tgen)
+
+        steps = cfg.proposal_steps if len(successful) else 0
+        _head_stage(run, module, "proposal", steps, proposal_loss, progress, space_name)
         run.state.update(stage="affordance", step=0)
         run.save(None)
 
     if run.state["stage"] == "affordance":
-        _freeze_all_but(module, "affordance")
-        opt = run.optimizer(module.head_parameters("affordance"))
-        bar = tqdm(
-            total=cfg.affordance_steps,
-            initial=run.state["step"],
-            disable=not progress,
-            desc=f"{space_name}: affordance",
-        )
-        while run.state["step"] < cfg.affordance_steps:
+
+        def affordance_loss() -> Tensor:
             xyz, feats, h, obj, _, _, _ = batch(True)
             with torch.no_grad():
                 f = module.features(xyz, feats, h)
                 pick = _sample_affordance_points(obj, gen).to(dev)
                 rows = torch.arange(xyz.shape[0], device=dev)[:, None]
                 fk, pk = f[rows, pick], xyz[rows, pick]
-                target = module.affordance_labels(fk, pk, generator=tgen)
-                if space.critic_output == "value":
-                    target = target.clamp(0.0, 1.0)
-                target = torch.where(obj[rows, pick], target, torch.zeros_like(target))
-            pred = module.affordance(fk, pk)
-            loss = (pred - target).abs().mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            run.state["step"] += 1
-            bar.update(1)
-            bar.set_postfix(l1=f"{loss.item():.3f}", refresh=False)
-            if run.state["step"] % cfg.checkpoint_every == 0:
-                run.save(opt)
-        bar.close()
+                target = _affordance_targets(module, fk, pk, obj[rows, pick], tgen)
+            return (module.affordance(fk, pk) - target).abs().mean()
+
+        _head_stage(
+            run, module, "affordance", cfg.affordance_steps, affordance_loss, progress, space_name
+        )
         if val is not None:
             metrics = validate(module, val, val_ex, dev, affordance=True)
             run.state["history"].append({"step": "final", **metrics})
@@ -539,10 +542,7 @@ def validate_module(
             pick = _sample_affordance_points(obj, np.random.default_rng(start)).to(dev)
             r = rows[:, None]
             fk, pk = f[r, pick], xyz[r, pick]
-            target = module.affordance_labels(fk, pk, generator=gen)
-            if space.critic_output == "value":
-                target = target.clamp(0.0, 1.0)
-            target = torch.where(obj[r, pick], target, torch.zeros_like(target))
+            target = _affordance_targets(module, fk, pk, obj[r, pick], gen)
             aff.append((module.affordance(fk, pk) - target).abs().mean().item())
     s, y = np.concatenate(scores), np.concatenate(labels)
     out: dict = {"val_examples": len(val)}
