@@ -144,53 +144,74 @@ def _train_config(
     )
 
 
-@train_app.command("grasp")
-def train_grasp_cmd(
-    data: Annotated[list[Path], typer.Option(help="Grasp dataset directories.")],
-    out: Annotated[Path, typer.Option(help="Run directory (resumed if it exists).")],
-    steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 2000,
-    affordance_steps: Annotated[int, typer.Option(help="Affordance steps.")] = 400,
-    batch: Annotated[int, typer.Option(help="Observations per batch.")] = 16,
-    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
-    seed: Annotated[int, typer.Option(help="Seed.")] = 0,
-    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
-    backbone: Annotated[str, typer.Option(help="PointNet++ size: small or paper.")] = "small",
-) -> None:
-    """Train the grasp module (C2 and P2, then A2) on grasp trials."""
-    from preafford.learning.train import train_grasp
+#: Options shared by both training commands.
+_Out = Annotated[Path, typer.Option(help="Run directory (resumed if it exists).")]
+_AffordanceSteps = Annotated[int, typer.Option(help="Affordance steps.")]
+_Batch = Annotated[int, typer.Option(help="Observations per batch.")]
+_Lr = Annotated[float, typer.Option(help="Adam learning rate.")]
+_Seed = Annotated[int, typer.Option(help="Seed.")]
+_Device = Annotated[str, typer.Option(help="cpu or cuda.")]
+_Backbone = Annotated[str, typer.Option(help="PointNet++ size: small or paper.")]
 
+
+def _report_training(run) -> None:
+    """Run a training call; print its metrics, or a one-line error and exit 2."""
     try:
-        cfg = _train_config("grasp", steps, affordance_steps, batch, lr, seed, device, backbone)
-        summary = train_grasp(data, out, cfg)
+        summary = run()
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     typer.echo(json.dumps(summary["metrics"], default=float))
+
+
+@train_app.command("grasp")
+def train_grasp_cmd(
+    data: Annotated[list[Path], typer.Option(help="Grasp dataset directories.")],
+    out: _Out,
+    steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 2000,
+    affordance_steps: _AffordanceSteps = 400,
+    batch: _Batch = 16,
+    lr: _Lr = 1e-3,
+    seed: _Seed = 0,
+    device: _Device = "cpu",
+    backbone: _Backbone = "small",
+) -> None:
+    """Train the grasp module (C2 and P2, then A2) on grasp trials."""
+    from preafford.learning.train import train_grasp
+
+    _report_training(
+        lambda: train_grasp(
+            data,
+            out,
+            _train_config("grasp", steps, affordance_steps, batch, lr, seed, device, backbone),
+        )
+    )
 
 
 @train_app.command("pregrasp")
 def train_pregrasp_cmd(
     data: Annotated[list[Path], typer.Option(help="Pre-grasp dataset directories.")],
     grasp_model: Annotated[Path, typer.Option(help="The trained grasp module (run/module).")],
-    out: Annotated[Path, typer.Option(help="Run directory (resumed if it exists).")],
+    out: _Out,
     steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 1600,
-    affordance_steps: Annotated[int, typer.Option(help="Affordance steps.")] = 400,
-    batch: Annotated[int, typer.Option(help="Observations per batch.")] = 16,
-    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
-    seed: Annotated[int, typer.Option(help="Seed.")] = 0,
-    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
-    backbone: Annotated[str, typer.Option(help="PointNet++ size: small or paper.")] = "small",
+    affordance_steps: _AffordanceSteps = 400,
+    batch: _Batch = 16,
+    lr: _Lr = 1e-3,
+    seed: _Seed = 0,
+    device: _Device = "cpu",
+    backbone: _Backbone = "small",
 ) -> None:
     """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1."""
     from preafford.learning.train import train_pregrasp
 
-    try:
-        cfg = _train_config("push", steps, affordance_steps, batch, lr, seed, device, backbone)
-        summary = train_pregrasp(data, grasp_model, out, cfg)
-    except ValueError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
-    typer.echo(json.dumps(summary["metrics"], default=float))
+    _report_training(
+        lambda: train_pregrasp(
+            data,
+            grasp_model,
+            out,
+            _train_config("push", steps, affordance_steps, batch, lr, seed, device, backbone),
+        )
+    )
 
 
 @app.command()

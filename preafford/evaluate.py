@@ -142,20 +142,13 @@ def _object_for(spec: TrialSpec, seed: int):
 def run_trial(spec: TrialSpec, seed: int) -> dict:
     """One episode with the worker's policy; never raises (errors are recorded)."""
     from preafford.geometry import make_scene
-    from preafford.sim import place
+    from preafford.sim.primitives import place_near_random_feature
 
     rng = np.random.default_rng([seed, spec.k, sum(map(ord, spec.category + spec.scene))])
     try:
         scene = make_scene(spec.scene, int(rng.integers(0, 10_000)))
         obj = _object_for(spec, seed)
-        feature = scene.features[int(rng.integers(0, len(scene.features)))]
-        state = place(
-            scene,
-            obj,
-            seed=int(rng.integers(0, 2**31 - 1)),
-            near=feature.name,
-            distance=EVAL_DISTANCE,
-        )
+        _, state = place_near_random_feature(scene, obj, rng, EVAL_DISTANCE)
         policy = _POLICY.baseline(spec.setting).with_config(theta_g=spec.theta_g)
         run = policy.run(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)))
         pushes = sum(1 for s in run.steps if type(s.action).__name__ == "Push")

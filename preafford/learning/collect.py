@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
 from preafford.sim import grasp, observe, place, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
-from preafford.sim.primitives import grasp_start_free
+from preafford.sim.primitives import grasp_start_free, place_near_random_feature
 from preafford.sim.sampling import axis_grasps, sample_grasp, sample_push
 from preafford.sim.state import Grasp, ObjectState, Push, euler_of
 
@@ -355,14 +355,7 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
 def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     rng = trial_rng(cfg, index)
     scene, obj, meta = _draw_setup(cfg, rng)
-    feature = scene.features[int(rng.integers(0, len(scene.features)))]
-    state = place(
-        scene,
-        obj,
-        seed=int(rng.integers(0, 2**31 - 1)),
-        near=feature.name,
-        distance=cfg.feature_distance,
-    )
+    feature, state = place_near_random_feature(scene, obj, rng, cfg.feature_distance)
     cam = _camera(cfg)
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=cam)
     obj_idx = np.flatnonzero(obs.is_object)

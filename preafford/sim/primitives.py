@@ -533,6 +533,19 @@ def place(
     )
 
 
+def place_near_random_feature(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    rng: np.random.Generator,
+    distance: tuple[float, float],
+    cfg: SimConfig = DEFAULT_SIM,
+):
+    """Draw one of the scene's features, then place ``obj`` near it; (feature, state)."""
+    feature = scene.features[int(rng.integers(0, len(scene.features)))]
+    seed = int(rng.integers(0, 2**31 - 1))
+    return feature, place(scene, obj, seed=seed, near=feature.name, distance=distance, cfg=cfg)
+
+
 __all__ = [
     "Flags",
     "GraspOutcome",
@@ -542,6 +555,7 @@ __all__ = [
     "grasp_pose",
     "grasp_start_free",
     "place",
+    "place_near_random_feature",
     "push",
     "surface_distance",
 ]
