@@ -188,3 +188,33 @@ def test_ray_backend_matches_the_process_pool(tmp_path):
     for i in a:
         assert a[i]["meta"] == b[i]["meta"]
         assert np.array_equal(a[i]["points"], b[i]["points"])
+
+
+def test_a_grasp_trial_labels_several_grasps_of_one_state(tmp_path):
+    from preafford.learning.collect import cached_object, cached_scene
+    from preafford.learning.train import load_grasp_examples
+    from preafford.sim import grasp
+    from preafford.sim.state import Grasp, ObjectState
+
+    cfg = CollectConfig(kind="grasp", grasps_per_state=3, **SMALL)
+    collect(cfg, tmp_path / "d", 4, workers=1, progress=False)
+    store = TrialStore(tmp_path / "d")
+    m = store.meta[0]
+    assert len(m["grasps"]) == 3 and m["successes"] == sum(g["success"] for g in m["grasps"])
+    assert m["success"] == (m["successes"] > 0)
+    # Every grasp ran from the stored state: replaying it gives the recorded outcome.
+    s = store.arrays(0, ["state"])["state"]
+    state = ObjectState(tuple(s[:3]), tuple(s[3:]))
+    scene = cached_scene(m["scene"], m["scene_seed"])
+    obj = cached_object(m["category"], m["shape"])
+    for g in m["grasps"]:
+        out = grasp(scene, obj, state, Grasp(tuple(g["contact"]), tuple(g["euler"])))
+        assert out.success == g["success"]
+    # Stats count actions, training sees every grasp of every state.
+    st = stats([tmp_path / "d"])
+    assert st["actions"] == 3 * st["valid"]
+    examples = load_grasp_examples([tmp_path / "d"])
+    assert [len(e.contacts) for e in examples] == [3] * len(store)
+    assert examples[0].actions.shape == (3, 3)
+    with pytest.raises(ValueError, match="grasps_per_state must be >= 1"):
+        CollectConfig(kind="grasp", grasps_per_state=0)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from preafford.geometry import SPLITS, make_object, make_scene
-from preafford.learning.collect import CollectConfig, sample_training_grasp
+from preafford.learning.collect import CollectConfig, sample_training_grasps
 from preafford.sim import grasp, observe, place
 
 SHAPES = (0, 2, 4, 6, 8)
@@ -29,11 +29,8 @@ def best_of_sampled(scene, obj, seed: int, n: int) -> tuple[int, int]:
     cfg = CollectConfig(kind="grasp")
     rng = np.random.default_rng(seed)
     obs = observe(scene, obj, state, seed=seed)
-    wins = 0
-    for _ in range(n):
-        _, _, action = sample_training_grasp(scene, obj, state, obs, rng, cfg)
-        wins += grasp(scene, obj, state, action).success
-    return wins, n
+    drawn = sample_training_grasps(scene, obj, state, obs, rng, cfg, n)
+    return sum(grasp(scene, obj, state, action).success for _, _, action in drawn), n
 
 
 @pytest.mark.slow

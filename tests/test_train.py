@@ -166,3 +166,36 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, gras
             assert pushes <= 1
     with pytest.raises(FileNotFoundError, match="no policy directory"):
         PreAffordPolicy.load(tmp_path / "missing")
+
+
+def test_examples_with_different_action_counts_batch_with_a_mask():
+    from preafford.learning.train import Example, _rows
+
+    def ex(k: int) -> Example:
+        return Example(
+            np.zeros((8, 3), np.float32),
+            np.zeros((8, 3), np.float32),
+            np.ones(8, bool),
+            np.arange(k),
+            np.full((k, 3), 0.5),
+            np.ones(k),
+            np.arange(k) % 2 == 0,
+            ("tablet", 0),
+        )
+
+    contacts, actions, labels, ok, valid = _rows([ex(1), ex(3)], np.array([0, 1]))
+    assert contacts.shape == (2, 3) and actions.shape == (2, 3, 3)
+    assert valid.tolist() == [[True, False, False], [True, True, True]]
+    assert ok.tolist() == [[True, False, False], [True, False, True]]
+    assert labels[0, 1:].tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="differ in length"):
+        Example(
+            np.zeros((8, 3)),
+            np.zeros((8, 3)),
+            np.ones(8, bool),
+            [0, 1],
+            [[0, 0, 0]] * 2,
+            [1.0],
+            [True, False],
+            ("tablet", 0),
+        )

@@ -95,6 +95,11 @@ class CollectConfig:
     #: overhang or a raised end (top-down grasps never lift a flat object).
     axis_share_hard: float = 0.7
     vertical_share_hard: float = 0.05
+    #: Grasp trials: grasps executed from each observed state (each from the same state,
+    #: in a fresh world). One observation then labels several actions, so the critic sees
+    #: which grasps of one pose work and which do not, at a fraction of the cost of as
+    #: many new states (placing, pushing and observing dominate a one-grasp trial).
+    grasps_per_state: int = 8
     #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
     feature_share: float = 0.3
     #: Pre-grasp placement: distance range (m) of the object from the feature.
@@ -144,7 +149,13 @@ class CollectConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"CollectConfig.{name} must be in [0, 1], got {v}")
-        for name in ("shapes_per_category", "scene_variants", "n_points", "shard_size"):
+        for name in (
+            "shapes_per_category",
+            "scene_variants",
+            "n_points",
+            "shard_size",
+            "grasps_per_state",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"CollectConfig.{name} must be >= 1")
         lo, hi = self.feature_distance
@@ -255,14 +266,15 @@ def _axis_grasp_at(
     state: ObjectState,
     obs: Observation,
     rng: np.random.Generator,
+    queue: list[Grasp],
 ) -> tuple[int, Grasp]:
-    """An axis-aligned grasp moved to the nearest visible object point and perturbed; the
-    first of the shuffled candidates whose pre-grasp pose is collision-free."""
-    candidates = axis_grasps(obj, state)
+    """The next axis-aligned grasp of ``queue`` (the state's candidates, shuffled, consumed
+    so that one state's grasps try different ends) whose pre-grasp pose is collision-free,
+    moved to the nearest visible object point and perturbed."""
     obj_idx = np.flatnonzero(obs.is_object)
     chosen = None
-    for k in rng.permutation(len(candidates)):
-        g = candidates[int(k)]
+    while queue:
+        g = queue.pop()
         d = np.linalg.norm(obs.points[obj_idx] - np.asarray(g.contact), axis=1)
         idx = int(obj_idx[int(np.argmin(d))])
         noise = Rotation.from_rotvec(rng.normal(0.0, AXIS_GRASP_NOISE / math.sqrt(3), size=3))
@@ -270,7 +282,17 @@ def _axis_grasp_at(
         chosen = (idx, Grasp(tuple(map(float, obs.points[idx])), euler_of(rot)))
         if grasp_start_free(scene, obj, state, chosen[1]):
             break
+    if chosen is None:  # every candidate used: start a new round
+        queue.extend(_shuffled_axis_grasps(obj, state, rng))
+        return _axis_grasp_at(scene, obj, state, obs, rng, queue)
     return chosen
+
+
+def _shuffled_axis_grasps(
+    obj: ObjectSpec, state: ObjectState, rng: np.random.Generator
+) -> list[Grasp]:
+    candidates = axis_grasps(obj, state)
+    return [candidates[int(k)] for k in rng.permutation(len(candidates))]
 
 
 def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int, Grasp]:
@@ -286,28 +308,34 @@ def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int,
     return idx, Grasp(tuple(map(float, obs.points[idx])), euler_of(rot))
 
 
-def sample_training_grasp(
+def sample_training_grasps(
     scene: SceneSpec,
     obj: ObjectSpec,
     state: ObjectState,
     obs: Observation,
     rng: np.random.Generator,
     cfg: CollectConfig,
-) -> tuple[str, int, Grasp]:
-    """Draw a grasp from the collection mixture: (sampler name, point index, grasp)."""
-    u = rng.uniform()
+    k: int,
+) -> list[tuple[str, int, Grasp]]:
+    """Draw ``k`` grasps from the collection mixture: (sampler name, point index, grasp)."""
     axis, vertical = (
         (cfg.axis_share_hard, cfg.vertical_share_hard)
         if obj.hard
         else (cfg.axis_share, cfg.vertical_share)
     )
-    if u < axis:
-        return ("axis", *_axis_grasp_at(scene, obj, state, obs, rng))
-    if u < axis + vertical:
-        return ("vertical", *_vertical_grasp_at(obs, rng))
     obj_idx = np.flatnonzero(obs.is_object)
-    idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
-    return "hemisphere", idx, sample_grasp(obs.points[idx], obs.normals[idx], rng)
+    queue = _shuffled_axis_grasps(obj, state, rng)
+    out: list[tuple[str, int, Grasp]] = []
+    for _ in range(k):
+        u = rng.uniform()
+        if u < axis:
+            out.append(("axis", *_axis_grasp_at(scene, obj, state, obs, rng, queue)))
+        elif u < axis + vertical:
+            out.append(("vertical", *_vertical_grasp_at(obs, rng)))
+        else:
+            idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+            out.append(("hemisphere", idx, sample_grasp(obs.points[idx], obs.normals[idx], rng)))
+    return out
 
 
 def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
@@ -329,25 +357,36 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
         if out.safe:
             state, pushed = pushed_state, True
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
-    sampler, idx, action = sample_training_grasp(scene, obj, state, obs, rng, cfg)
-    out = grasp(scene, obj, state, action)
+    grasps = []
+    for sampler, idx, action in sample_training_grasps(
+        scene, obj, state, obs, rng, cfg, cfg.grasps_per_state
+    ):
+        out = grasp(scene, obj, state, action)
+        grasps.append(
+            {
+                "sampler": sampler,
+                "contact_index": idx,
+                "contact": list(action.contact),
+                "euler": list(action.euler),
+                "success": bool(out.success),
+                "lift": out.lift,
+                "rotation": out.rotation,
+                "slip": out.slip,
+                "start_in_collision": out.flags.start_in_collision,
+                "blew_up": out.flags.blew_up,
+                "approach_blocked": out.approach_blocked,
+            }
+        )
     arrays = _obs_arrays(obs, "")
     arrays["state"] = np.asarray([*state.position, *state.quat], np.float64)
+    successes = sum(g["success"] for g in grasps)
     meta.update(
         near=near or "",
         pushed=pushed,
         aligned=yaw is not None,
-        sampler=sampler,
-        contact_index=idx,
-        contact=list(action.contact),
-        euler=list(action.euler),
-        success=bool(out.success),
-        lift=out.lift,
-        rotation=out.rotation,
-        slip=out.slip,
-        start_in_collision=out.flags.start_in_collision,
-        blew_up=out.flags.blew_up,
-        approach_blocked=out.approach_blocked,
+        grasps=grasps,
+        successes=successes,
+        success=successes > 0,
     )
     return Trial(arrays, meta)
 

@@ -243,7 +243,8 @@ def merge(sources: list[Path], dest: Path) -> int:
 
 
 def stats(roots: list[Path]) -> dict:
-    """Counts per category, scene and outcome, and the success share."""
+    """Counts per category and scene of trials (observed states), actions (the grasps of
+    a state, or its one push) and outcomes, and the success share per action."""
     store = TrialStore(roots)
     out: dict = {
         "kind": store.kind,
@@ -263,13 +264,18 @@ def stats(roots: list[Path]) -> dict:
             out["errors"][err] = out["errors"].get(err, 0) + 1
             continue
         out["valid"] += 1
-        hit = bool(m.get(outcome_key))
+        # Grasp trials label several grasps of one state; a pre-grasp trial is one push.
+        tried = m.get("grasps") or [m]
+        hits = sum(bool(g.get(outcome_key)) for g in tried)
         for key, table in (("category", "by_category"), ("scene", "by_scene")):
-            row = out[table].setdefault(m[key], {"trials": 0, outcome_key: 0})
+            row = out[table].setdefault(m[key], {"trials": 0, "actions": 0, outcome_key: 0})
             row["trials"] += 1
-            row[outcome_key] += int(hit)
+            row["actions"] += len(tried)
+            row[outcome_key] += hits
+    actions = sum(r["actions"] for r in out["by_category"].values())
     total = sum(r[outcome_key] for r in out["by_category"].values())
-    out[f"{outcome_key}_share"] = total / out["valid"] if out["valid"] else 0.0
+    out["actions"] = actions
+    out[f"{outcome_key}_share"] = total / actions if actions else 0.0
     if store.kind == "pregrasp":
         metas = [m for m in store.all_meta() if m.get("valid")]
         for flag in ("fell_off", "gripper_collision", "contacted", "preset_direction"):

@@ -8,7 +8,7 @@ its last checkpoint, and a finished stage is skipped. Presets:
 - ``small``: sized to finish in under an hour on a 2-core CPU machine (quick
   reproduction of the shipped model's recipe at a smaller scale);
 - ``default``: the recipe of the shipped model (well under two hours here);
-- ``paper``: the paper's data sizes (40,000 trials per dataset) and the paper-sized
+- ``paper``: the paper's data sizes (40,000 interactions per dataset) and the paper-sized
   PointNet++, for a GPU machine (``--device cuda``).
 """
 
@@ -30,7 +30,9 @@ class PipelineConfig:
     """Sizes of every stage."""
 
     name: str
+    #: Grasp trials: observed states, each with CollectConfig.grasps_per_state grasps.
     grasp_trials: int
+    #: Pre-grasp trials: one push each.
     pregrasp_trials: int
     grasp_train: TrainConfig
     pregrasp_train: TrainConfig
@@ -60,21 +62,21 @@ def _train(
 PRESETS: dict[str, PipelineConfig] = {
     "small": PipelineConfig(
         name="small",
-        grasp_trials=4000,
+        grasp_trials=2000,
         pregrasp_trials=2000,
         grasp_train=_train("grasp", 900, 200, PointNet2Config.small()),
         pregrasp_train=_train("push", 700, 200, PointNet2Config.small()),
     ),
     "default": PipelineConfig(
         name="default",
-        grasp_trials=8000,
+        grasp_trials=4000,
         pregrasp_trials=4000,
         grasp_train=_train("grasp", 2000, 400, PointNet2Config.small()),
         pregrasp_train=_train("push", 1600, 400, PointNet2Config.small()),
     ),
     "paper": PipelineConfig(
         name="paper",
-        grasp_trials=40000,
+        grasp_trials=5000,  # x 8 grasps per state: the paper's 40,000 grasp interactions
         pregrasp_trials=40000,
         n_points=8192,
         grasp_train=_train("grasp", 30000, 5000, PointNet2Config.paper(), batch=32),

@@ -148,16 +148,25 @@ class TrainConfig:
 
 @dataclass
 class Example:
-    """One observation with its (contact index, network-side action, label) rows."""
+    """One observation with its K labelled actions (K = 1 for a push, the trial's grasps
+    per state for a grasp): contact indices, network-side actions and labels."""
 
     xyz: np.ndarray  # (N, 3) float32, network frame
     normals: np.ndarray  # (N, 3) float32
     is_object: np.ndarray  # (N,) bool
-    contact: int
-    action: np.ndarray  # (D,) interface values (euler or displacement)
-    label: float  # success (grasp) or reward (push)
-    success: bool
+    contacts: np.ndarray  # (K,) int64 point indices
+    actions: np.ndarray  # (K, D) interface values (euler or displacement)
+    labels: np.ndarray  # (K,) float32: success (grasp) or reward (push)
+    successes: np.ndarray  # (K,) bool
     shape_key: tuple[str, int]
+
+    def __post_init__(self) -> None:
+        self.contacts = np.atleast_1d(np.asarray(self.contacts, np.int64))
+        self.actions = np.asarray(self.actions, np.float32).reshape(len(self.contacts), -1)
+        self.labels = np.atleast_1d(np.asarray(self.labels, np.float32))
+        self.successes = np.atleast_1d(np.asarray(self.successes, bool))
+        if not len(self.contacts) == len(self.labels) == len(self.successes):
+            raise ValueError("Example: contacts, actions, labels and successes differ in length")
 
 
 class ExampleSet:
@@ -210,30 +219,63 @@ def is_validation(shape: int) -> bool:
 
 
 def load_grasp_examples(dirs: list[Path]) -> list[Example]:
+    """One example per grasp trial with all its grasps (datasets from before
+    ``grasps_per_state`` hold a single grasp in the trial's own fields)."""
     store = TrialStore(dirs)
     if store.kind != "grasp":
         raise ValueError(f"{dirs}: expected grasp trials, got {store.kind}")
-    return [
-        _example(store, i, "", m["euler"], float(m["success"]), bool(m["success"]), m)
-        for i, m in enumerate(store.meta)
-    ]
+    out = []
+    for i, m in enumerate(store.meta):
+        grasps = m.get("grasps") or [m]
+        ok = [bool(g["success"]) for g in grasps]
+        out.append(
+            _example(
+                store,
+                i,
+                "",
+                [g["contact_index"] for g in grasps],
+                [g["euler"] for g in grasps],
+                np.asarray(ok, np.float32),
+                ok,
+                m,
+            )
+        )
+    return out
 
 
 def _example(
-    store: TrialStore, i: int, prefix: str, action, label: float, success: bool, meta: dict
+    store: TrialStore, i: int, prefix: str, contacts, actions, labels, successes, meta: dict
 ) -> Example:
-    """Trial ``i``'s observation (array keys with ``prefix``) with its action and label."""
+    """Trial ``i``'s observation (array keys with ``prefix``) with its labelled actions."""
     a = store.arrays(i, [f"{prefix}points", f"{prefix}normals", f"{prefix}is_object"])
     return Example(
         a[f"{prefix}points"].astype(np.float32),
         a[f"{prefix}normals"].astype(np.float32),
         a[f"{prefix}is_object"].astype(bool),
-        int(meta["contact_index"]),
-        np.asarray(action, np.float32),
-        label,
-        success,
+        contacts,
+        actions,
+        labels,
+        successes,
         (meta["category"], int(meta["shape"])),
     )
+
+
+def _rows(examples: list[Example], idx: np.ndarray):
+    """The labelled actions of examples ``idx``, padded to the largest K:
+    contacts (B, K), actions (B, K, D), labels (B, K), successes (B, K), valid (B, K)."""
+    exs = [examples[i] for i in idx]
+    k = max(len(e.contacts) for e in exs)
+    d = exs[0].actions.shape[1]
+    contacts = np.zeros((len(exs), k), np.int64)
+    actions = np.zeros((len(exs), k, d), np.float32)
+    labels = np.zeros((len(exs), k), np.float32)
+    successes = np.zeros((len(exs), k), bool)
+    valid = np.zeros((len(exs), k), bool)
+    for j, e in enumerate(exs):
+        n = len(e.contacts)
+        contacts[j, :n], actions[j, :n], labels[j, :n] = e.contacts, e.actions, e.labels
+        successes[j, :n], valid[j, :n] = e.successes, True
+    return contacts, actions, labels, successes, valid
 
 
 # ---------------------------------------------------------------------------- training
@@ -299,8 +341,9 @@ class _Run:
 
 
 def _features_at(module: Module, xyz, feats, h, idx: Tensor) -> tuple[Tensor, Tensor]:
+    """Point features and positions at ``idx`` (B, K) -> (B, K, F), (B, K, 3)."""
     f = module.features(xyz, feats, h)
-    rows = torch.arange(xyz.shape[0], device=xyz.device)
+    rows = torch.arange(xyz.shape[0], device=xyz.device)[:, None]
     return f[rows, idx], xyz[rows, idx]
 
 
@@ -388,8 +431,7 @@ def train_module(
     val = ExampleSet(val_ex, cfg.module.backbone, progress) if val_ex and validate else None
     gen = np.random.default_rng([cfg.seed, run.state["step"], 7])
     tgen = torch.Generator(device=dev).manual_seed(cfg.seed + run.state["step"])
-    labels = np.array([e.label for e in train_ex], np.float32)
-    success = np.array([e.success for e in train_ex])
+    success = np.concatenate([e.successes for e in train_ex])
     pos_weight = None
     if space_name == "grasp" and 0 < success.mean() < 1:
         share = success.mean()
@@ -398,22 +440,27 @@ def train_module(
         pos_weight = torch.tensor(float(w), device=dev)
     metrics: dict = {}
 
-    successful = np.flatnonzero(success)
+    with_success = np.flatnonzero([e.successes.any() for e in train_ex])
 
     def batch(angle_on: bool, only_successes: bool = False):
+        """B observations and their labelled actions: contact (B, K), act (B, K, D),
+        label / ok / valid (B, K)."""
         if only_successes:
-            idx = successful[gen.integers(0, len(successful), cfg.batch_size)]
+            idx = with_success[gen.integers(0, len(with_success), cfg.batch_size)]
         else:
             idx = gen.integers(0, len(data), cfg.batch_size)
         angle = (
             gen.uniform(-math.pi, math.pi, cfg.batch_size) if (cfg.rotate and angle_on) else None
         )
         xyz, feats, h, obj = data.batch(idx, dev, angle)
-        act = torch.from_numpy(np.stack([train_ex[i].action for i in idx])).to(dev)
+        contact, act, label, ok, valid = (torch.from_numpy(a).to(dev) for a in _rows(train_ex, idx))
         if angle is not None:
-            act = rotate_actions(space_name, act, torch.from_numpy(angle).float().to(dev))
-        contact = torch.tensor([train_ex[i].contact for i in idx], device=dev)
-        return xyz, feats, h, obj, contact, act, idx
+            k = act.shape[1]
+            turn = torch.from_numpy(np.repeat(angle, k)).float().to(dev)
+            act = rotate_actions(space_name, act.reshape(-1, act.shape[-1]), turn).reshape(
+                act.shape
+            )
+        return xyz, feats, h, obj, contact, act, label, ok & valid, valid
 
     if run.state["stage"] == "critic":
         module.train()
@@ -425,18 +472,17 @@ def train_module(
             desc=f"{space_name}: critic+proposal",
         )
         while run.state["step"] < cfg.critic_steps:
-            xyz, feats, h, obj, contact, act, idx = batch(True)
+            xyz, feats, h, obj, contact, act, y, ok, valid = batch(True)
             f_c, p_c = _features_at(module, xyz, feats, h, contact)
-            net_act = space.encode(act)
+            f_c, p_c, net_act = f_c[valid], p_c[valid], space.encode(act[valid])
+            y, ok = y[valid], ok[valid]
             raw = module.critic_raw(f_c, p_c, net_act[:, None, :])[:, 0]
-            y = torch.from_numpy(labels[idx]).to(dev)
             if space.critic_output == "probability":
                 loss_c = torch.nn.functional.binary_cross_entropy_with_logits(
                     raw, y, pos_weight=pos_weight
                 )
             else:
                 loss_c = (raw - y).abs().mean()
-            ok = torch.from_numpy(success[idx]).to(dev)
             loss_p = torch.zeros((), device=dev)
             if ok.any():
                 loss_p = module.proposal_loss(f_c[ok], p_c[ok], net_act[ok], tgen)
@@ -463,12 +509,12 @@ def train_module(
     if run.state["stage"] == "proposal":
 
         def proposal_loss() -> Tensor:
-            xyz, feats, h, _, contact, act, _ = batch(True, only_successes=True)
+            xyz, feats, h, _, contact, act, _, ok, _ = batch(True, only_successes=True)
             with torch.no_grad():
                 f_c, p_c = _features_at(module, xyz, feats, h, contact)
-            return module.proposal_loss(f_c, p_c, space.encode(act), tgen)
+            return module.proposal_loss(f_c[ok], p_c[ok], space.encode(act[ok]), tgen)
 
-        steps = cfg.proposal_steps if len(successful) else 0
+        steps = cfg.proposal_steps if len(with_success) else 0
         _head_stage(run, module, "proposal", steps, proposal_loss, progress, space_name)
         run.state.update(stage="affordance", step=0)
         run.save(None)
@@ -476,7 +522,7 @@ def train_module(
     if run.state["stage"] == "affordance":
 
         def affordance_loss() -> Tensor:
-            xyz, feats, h, obj, _, _, _ = batch(True)
+            xyz, feats, h, obj, *_ = batch(True)
             with torch.no_grad():
                 f = module.features(xyz, feats, h)
                 pick = _sample_affordance_points(obj, gen).to(dev)
@@ -525,14 +571,13 @@ def validate_module(
     for start in range(0, len(val), 16):
         idx = np.arange(start, min(len(val), start + 16))
         xyz, feats, h, obj = val.batch(idx, dev, None)
-        contact = torch.tensor([val_ex[i].contact for i in idx], device=dev)
-        act = torch.from_numpy(np.stack([val_ex[i].action for i in idx])).to(dev)
+        contact, act, label, ok, valid = (torch.from_numpy(a).to(dev) for a in _rows(val_ex, idx))
         f = module.features(xyz, feats, h)
         rows = torch.arange(len(idx), device=dev)
-        f_c, p_c = f[rows, contact], xyz[rows, contact]
+        f_c, p_c = f[rows[:, None], contact][valid], xyz[rows[:, None], contact][valid]
+        act, ok = act[valid], ok[valid]
         scores.append(module.critic(f_c, p_c, space.encode(act)[:, None, :])[:, 0].cpu().numpy())
-        labels.append(np.array([val_ex[i].label for i in idx]))
-        ok = np.array([val_ex[i].success for i in idx])
+        labels.append(label[valid].cpu().numpy())
         if ok.any():
             props = module.propose(f_c[ok], p_c[ok], coverage_proposals, gen)
             target = space.encode(act[ok])[:, None, :].expand_as(props)
@@ -672,9 +717,10 @@ def load_pregrasp_examples(dirs: list[Path], labels: list[dict]) -> list[Example
             store,
             i,
             "before_",
-            m["displacement"],
-            float(by_index[m["index"]]["reward"]),
-            bool(by_index[m["index"]]["success"]),
+            [m["contact_index"]],
+            [m["displacement"]],
+            [float(by_index[m["index"]]["reward"])],
+            [bool(by_index[m["index"]]["success"])],
             m,
         )
         for i, m in enumerate(store.meta)
@@ -685,8 +731,14 @@ def train_grasp(dirs: list[Path], out: Path, cfg: TrainConfig, progress: bool = 
     """C2 + P2, then A2, on grasp trials; writes ``out/module`` and metrics."""
     t0 = time.perf_counter()
     examples = load_grasp_examples(dirs)
-    share = float(np.mean([e.success for e in examples])) if examples else 0.0
-    meta = {"data": [str(d) for d in dirs], "trials": len(examples), "success_share": share}
+    ok = np.concatenate([e.successes for e in examples]) if examples else np.zeros(0, bool)
+    share = float(ok.mean()) if len(ok) else 0.0
+    meta = {
+        "data": [str(d) for d in dirs],
+        "trials": len(examples),
+        "grasps": len(ok),
+        "success_share": share,
+    }
     metrics = train_module(examples, cfg, out, meta, progress, validate_module)
     return _finish(out, cfg, metrics, meta, t0)
 
@@ -712,19 +764,19 @@ def train_pregrasp(
         labels_file.write_text(json.dumps(labels))
     examples = load_pregrasp_examples(dirs, labels)
     rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
-    if not any(e.success for e in examples):
+    if not any(e.successes.any() for e in examples):
         # No push passed the paper's bar (a weak grasp module): P1 then learns from the
         # best-rewarded safe pushes instead of staying untrained.
-        rewards = np.array([e.label for e in examples])
+        rewards = np.concatenate([e.labels for e in examples])
         cut = max(float(np.quantile(rewards, 1 - FALLBACK_PUSH_SHARE)), 1e-6)
         for e in examples:
-            e.success = bool(e.label >= cut)
+            e.successes = e.labels >= cut
         rule = f"fallback: reward >= {cut:.4f} (top {FALLBACK_PUSH_SHARE:.0%})"
     meta = {
         "data": [str(d) for d in dirs],
         "trials": len(examples),
         "grasp_model": str(grasp_model),
-        "push_success_share": float(np.mean([e.success for e in examples])),
+        "push_success_share": float(np.mean([e.successes.any() for e in examples])),
         "push_success_rule": rule,
         "relay": asdict(relay),
     }
