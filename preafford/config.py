@@ -239,6 +239,140 @@ class GraspConfig:
 
 
 @dataclass(frozen=True)
+class PivotConfig:
+    """Execution of the wall pivot, an extension pre-grasp primitive (not in the paper).
+
+    A horizontal push never tilts a flat object lying against a wall (notes/sapien.md:
+    84/84 runs stayed flat). The pivot is a friction lift of the object's end face far from
+    the wall: fingers closed and pointing down, the fingertips press that end face
+    ``press_depth`` deep and drag it up along its arc while the wall takes the horizontal
+    load, closed loop on the object's pose, until it stands against the wall; then the
+    gripper backs off and retreats upwards.
+    """
+
+    #: Fingertip height on the end face as a fraction of the object's thickness above its
+    #: lowest point; read by the scripted contact helper (sampling.pivot_contact); the pivot
+    #: itself presses at the height of the action's contact point. notes/sapien.md used
+    #: 0.75 on boxes; here boxes stand 60/60 at 0.5, 0.6 and 0.75, and mesh tablets,
+    #: laptops and keyboards (rounded end faces) stand more often at 0.5 (10/15 vs 6/15).
+    contact_height_fraction: float = 0.5
+    #: Fingertips never go lower than this above the object's lowest point (m).
+    min_tip_height: float = 0.003
+    #: Fingertips stay at least this far below the object's highest point (m), so they
+    #: meet the end face rather than pass over it.
+    min_face_overlap: float = 0.001
+    #: Horizontal gap between the fingers' leading face and the object at the start (m).
+    start_gap: float = 0.015
+    #: Height above the start point the gripper is teleported to before lowering (m).
+    approach_height: float = 0.05
+    #: Vertical speed when lowering to the start and retreating (m/s).
+    vertical_speed: float = 0.25
+    #: Horizontal speed of the approach until the fingers touch the object (m/s).
+    approach_speed: float = 0.05
+    #: The approach gives up once the fingers pass this far beyond the contact point (m).
+    approach_overshoot: float = 0.02
+    #: Press depth (m) at the start: the fingertip target lies this far inside the end
+    #: face along the object's long axis; with the drive stiffness it sets the normal force
+    #: (3e4 N/m x 2 mm = 60 N; 26-64 N worked in notes/sapien.md).
+    press_depth: float = 0.002
+    #: Press depth (m) once the object is upright (linear in the tilt in between): pressing
+    #: down on the top end of an upright object tips it away from the wall.
+    upright_press_depth: float = 0.0015
+    #: After the first touch the fingertips press straight on for this long (s), so the
+    #: object settles against its support (turns flush with a wall it touched with a
+    #: corner) before the press point on it is fixed.
+    seat_time: float = 0.25
+    #: Rotation rate (rad/s, 20 deg/s) of the tilt reference the closed loop follows.
+    rotation_rate: float = math.radians(20.0)
+    #: Target tilt of the object (rad): a little past upright, so that it ends leaning on the
+    #: wall, the only stable raised state (partial tilts fall back flat).
+    target_tilt: float = math.radians(92.0)
+    #: Largest lift force as a fraction of the press force (the fingertip target's offset
+    #: along the lift direction over its press depth); it must stay well below the
+    #: finger-object friction coefficient (0.75 for finger 1.0 on object 0.5), or the
+    #: fingertip slides along the end face.
+    max_lead_ratio: float = 0.33
+    #: Bandwidth (rad/s) of the PD law that turns the tilt error into the lift force. Measured
+    #: on slabs against the wall: 10 stood 90/90; 7 stalls short of upright and lets the
+    #: object fall back, 14 sometimes bounces it off the wall.
+    lift_bandwidth: float = 10.0
+    #: The tilt reference runs at most this far ahead of the measured tilt (rad), so it
+    #: waits for a lagging object; the wall stops the object near upright, within this of
+    #: target_tilt, so the reference still reaches its end.
+    max_tilt_lag: float = math.radians(5.0)
+    #: The object stands once tilted this far (rad): against a wall it stops at ~90 deg.
+    stand_tilt: float = math.radians(88.0)
+    #: Once the tilt reference is at target_tilt, the fingertip pushes with the largest lift
+    #: force until the object stands and rests (turns slower than
+    #: PhysicsConfig.rest_angular_speed) for this long (s); then it lets go.
+    hold_time: float = 0.2
+    #: The fingertip backs off this far beyond the press depth before retreating (m).
+    release_distance: float = 0.01
+    #: Longest time (s) of the closed-loop lift; the pivot then lets go, wherever it is.
+    max_duration: float = 8.0
+    #: The object's leading side (towards the wall) may slide this far along the direction
+    #: (m); further means nothing takes the horizontal load (no wall): the pivot stops.
+    max_slide: float = 0.02
+    #: The fingertip has lost the object once it has backed off the end face by this much
+    #: or left the object's bounding box by this much (m), or slid over the face's edge.
+    lost_distance: float = 0.01
+    #: Contact point must lie within this distance of the object's surface (m).
+    max_contact_distance: float = 0.02
+    #: Force (N) between gripper and environment above which the pivot is flagged as a
+    #: collision.
+    collision_force: float = 30.0
+
+    def __post_init__(self) -> None:
+        _positive(
+            self,
+            "contact_height_fraction",
+            "min_tip_height",
+            "min_face_overlap",
+            "start_gap",
+            "approach_height",
+            "vertical_speed",
+            "approach_speed",
+            "approach_overshoot",
+            "press_depth",
+            "seat_time",
+            "rotation_rate",
+            "target_tilt",
+            "upright_press_depth",
+            "max_lead_ratio",
+            "max_tilt_lag",
+            "stand_tilt",
+            "lift_bandwidth",
+            "hold_time",
+            "release_distance",
+            "max_duration",
+            "max_slide",
+            "lost_distance",
+            "max_contact_distance",
+            "collision_force",
+        )
+        if self.contact_height_fraction >= 1.0:
+            raise ValueError(
+                "PivotConfig.contact_height_fraction must be in (0, 1): a height on the end "
+                f"face, got {self.contact_height_fraction}"
+            )
+        if self.target_tilt > math.pi:
+            raise ValueError(
+                f"PivotConfig.target_tilt must be at most pi rad, got {self.target_tilt}"
+            )
+        if self.stand_tilt > self.target_tilt:
+            raise ValueError("PivotConfig.stand_tilt must not exceed target_tilt")
+        if self.max_lead_ratio >= 1.0:
+            raise ValueError(
+                "PivotConfig.max_lead_ratio must be below 1 (and below the finger friction), "
+                "or the fingertip slides along the end face"
+            )
+        if self.upright_press_depth > self.press_depth:
+            raise ValueError("PivotConfig.upright_press_depth must not exceed press_depth")
+        if self.lost_distance <= self.press_depth:
+            raise ValueError("PivotConfig.lost_distance must exceed press_depth")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """Everything the simulator reads."""
 
@@ -246,6 +380,8 @@ class SimConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     push: PushConfig = field(default_factory=PushConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
+    #: The wall pivot, an extension primitive (see PivotConfig).
+    pivot: PivotConfig = field(default_factory=PivotConfig)
     #: An object is off the table once its lowest point is this far below the table top (m).
     fell_off_margin: float = 0.05
     #: Trajectory samples for animation and logs (Hz).

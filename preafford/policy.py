@@ -25,7 +25,13 @@ import torch
 
 from preafford.geometry import ObjectSpec, SceneSpec
 from preafford.learning.checkpoint import load_module, save_module
-from preafford.learning.networks import Module, input_features
+from preafford.learning.networks import (
+    Module,
+    canonical_turn,
+    input_features,
+    rotate_actions,
+    rotz,
+)
 from preafford.learning.pointnet2 import Hierarchy, build_hierarchy
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, observe, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
@@ -125,10 +131,15 @@ class Plan:
 
 @dataclass
 class RunStep:
+    """One executed step of :meth:`PreAffordPolicy.run`."""
+
     index: int
     action: Push | Grasp
     outcome: PushOutcome | GraspOutcome
+    #: c2_hat of the observation the step was planned on.
     c2_before: float
+    #: A push's c2_hat of the next observation (filled in when the next step is planned,
+    #: after ``on_step`` saw this one); None for the grasp and a push that ended the run.
     c2_after: float | None
     plan: Plan
     observation: Observation
@@ -156,6 +167,8 @@ class _Encoded:
     hierarchy: Hierarchy
     f_pre: torch.Tensor  # (1, N, F)
     f_grasp: torch.Tensor
+    #: The turn (rad) about the vertical from the world-aligned into the network frame.
+    turn: float = 0.0
 
 
 class PreAffordPolicy:
@@ -174,6 +187,8 @@ class PreAffordPolicy:
             raise ValueError("PreAffordPolicy needs a push (pre-grasp) and a grasp module")
         if pregrasp.config.backbone != grasp_module.config.backbone:
             raise ValueError("both modules must share one backbone layout (one hierarchy)")
+        if pregrasp.config.frame != grasp_module.config.frame:
+            raise ValueError("both modules must see the same network frame (world or canonical)")
         self.config = config or PolicyConfig()
         self.device = torch.device(self.config.device)
         self.pregrasp = pregrasp.to(self.device).eval()
@@ -235,6 +250,11 @@ class PreAffordPolicy:
         xyz = torch.from_numpy((obs.points - origin).astype(np.float32))[None].to(dev)
         nrm = torch.from_numpy(obs.normals.astype(np.float32))[None].to(dev)
         obj = torch.from_numpy(obs.is_object.astype(bool))[None].to(dev)
+        turn = 0.0
+        if self.grasp_module.config.frame == "canonical":
+            turn = canonical_turn(obs.points - origin, obs.is_object)
+            rz = rotz(torch.tensor([turn], dtype=torch.float32)).to(dev)
+            xyz, nrm = xyz @ rz.transpose(1, 2), nrm @ rz.transpose(1, 2)
         h = build_hierarchy(xyz, self.grasp_module.config.backbone)
         feats = input_features(nrm, obj)
         enc = _Encoded(
@@ -245,6 +265,7 @@ class PreAffordPolicy:
             h,
             self.pregrasp.features(xyz, feats, h),
             self.grasp_module.features(xyz, feats, h),
+            turn,
         )
         self._cache = enc
         return enc
@@ -293,7 +314,12 @@ class PreAffordPolicy:
         f, p = features[0, idx], enc.xyz[0, idx]
         props = module.propose(f, p, m, self._gen)
         scores = module.critic(f, p, props).cpu().numpy()
-        values = module.action_space.decode(props).cpu().numpy()
+        values = module.action_space.decode(props)
+        if enc.turn:  # back from the network frame to the world
+            flat = values.reshape(-1, values.shape[-1])
+            back = torch.full((flat.shape[0],), -enc.turn, device=flat.device)
+            values = rotate_actions(module.action_space.name, flat, back).reshape(values.shape)
+        values = values.cpu().numpy()
         out = [
             make(
                 int(idx[j]),
@@ -402,6 +428,8 @@ class PreAffordPolicy:
         while True:
             obs = self.observe(scene, obj, state, seed * 1000 + len(steps))
             plan = self.plan(obs)
+            if steps:
+                steps[-1].c2_after = plan.c2_hat
             force_grasp = pushed >= limit or (not self.closed_loop and pushed >= 1)
             if plan.verdict == "grasp" or force_grasp:
                 g = plan.best_grasp.action

@@ -79,6 +79,7 @@ from preafford.config import (
     GraspConfig,
     GripperConfig,
     PhysicsConfig,
+    PivotConfig,
     PushConfig,
     SimConfig,
 )
@@ -204,12 +205,15 @@ def sim_config_hash(cfg: SimConfig) -> str:
 def _sim_config_from_dict(d: dict) -> SimConfig:
     gripper = dict(d["gripper"])
     gripper["palm_size"] = tuple(gripper["palm_size"])
-    top = {k: v for k, v in d.items() if k not in ("physics", "gripper", "push", "grasp")}
+    nested = ("physics", "gripper", "push", "grasp", "pivot")
+    top = {k: v for k, v in d.items() if k not in nested}
     return SimConfig(
         physics=PhysicsConfig(**d["physics"]),
         gripper=GripperConfig(**gripper),
         push=PushConfig(**d["push"]),
         grasp=GraspConfig(**d["grasp"]),
+        # Recordings made before the pivot existed rebuild with its defaults.
+        pivot=PivotConfig(**d["pivot"]) if "pivot" in d else PivotConfig(),
         **top,
     )
 

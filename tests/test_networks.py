@@ -367,3 +367,26 @@ def test_checkpoint_paths_and_unserialisable_meta(tmp_path) -> None:
     )
     with pytest.raises(ValueError, match="JSON-serialisable"):
         save_module(tmp_path / "x", _trained_module("push"), meta={"bad": object()})
+
+
+def test_canonical_turn_aligns_the_principal_axis_and_is_equivariant():
+    from preafford.learning.networks import canonical_turn
+
+    rng = np.random.default_rng(0)
+    # An asymmetric flat object (a wedge footprint) along x, plus environment points.
+    x = rng.uniform(0.0, 1.0, 400) ** 2 * 0.3
+    pts = np.stack([x, rng.uniform(-0.04, 0.04, 400), rng.uniform(0, 0.01, 400)], 1)
+    env = rng.uniform(-0.5, 0.5, (200, 3))
+    cloud = np.concatenate([pts, env])
+    is_obj = np.arange(len(cloud)) < len(pts)
+    base = canonical_turn(cloud, is_obj)
+    for a in (0.3, 1.7, -2.5):
+        c, s = np.cos(a), np.sin(a)
+        turned = cloud @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T
+        got = canonical_turn(turned, is_obj)
+        assert np.isclose(np.angle(np.exp(1j * (got - (base - a)))), 0.0, atol=1e-6)
+        # The turned cloud's object really lies along +x after the canonical turn.
+        c2, s2 = np.cos(got), np.sin(got)
+        back = turned[is_obj, :2] @ np.array([[c2, -s2], [s2, c2]]).T
+        assert np.ptp(back[:, 0]) > 3 * np.ptp(back[:, 1])
+    assert canonical_turn(cloud, np.zeros(len(cloud), bool)) == 0.0

@@ -164,6 +164,10 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, gras
             assert pushes == 0
         if name == "open_loop":
             assert pushes <= 1
+        for before, after in zip(run.steps, run.steps[1:], strict=False):
+            if isinstance(before.action, Push):  # the next plan's c2_hat
+                assert after.c2_before == before.c2_after
+        assert run.steps[-1].c2_after is None
     with pytest.raises(FileNotFoundError, match="no policy directory"):
         PreAffordPolicy.load(tmp_path / "missing")
 

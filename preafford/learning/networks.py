@@ -57,6 +57,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field, fields
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -250,6 +251,14 @@ def action_space(name: str) -> ActionSpace:
 # --------------------------------------------------------------------------------------
 
 
+#: ModuleConfig fields newer than the first checkpoints; a checkpoint without them gets
+#: the default (which reproduces the old architecture).
+ADDED_FIELDS = ("critic_layers", "frame")
+#: Network frames: "world" (object-centred, world-aligned) or "canonical" (also turned
+#: about the vertical so the object's principal horizontal axis is x).
+FRAMES = ("world", "canonical")
+
+
 @dataclass(frozen=True)
 class ModuleConfig:
     """One module (A, P, C on a shared backbone) for one action space."""
@@ -266,6 +275,16 @@ class ModuleConfig:
     latent: int = 32
     #: Hidden width of every head MLP (official critic: 224 -> 128 -> 1).
     hidden: int = 128
+    #: Hidden layers of the critic MLP (official: 1). The critic has to combine the
+    #: action with the geometry around the point (which end of a flat object overhangs,
+    #: and which way the gripper comes in); with one layer it only learned which objects
+    #: are graspable at all.
+    critic_layers: int = 1
+    #: The frame the networks see (FRAMES). "canonical" turns every cloud about the
+    #: vertical so that the principal horizontal axis of its object points is x (see
+    #: :func:`canonical_turn`); actions are turned with it and back. The networks then
+    #: need not learn the object's heading, only the remaining half-turn ambiguity.
+    frame: str = "world"
     #: Weight of the KL term in the proposal loss (official code: ~0.03).
     kl_weight: float = 0.03
     #: n_i: proposals sampled per point for an affordance label (official code: 20).
@@ -279,9 +298,11 @@ class ModuleConfig:
             raise ValueError(
                 f"{name}.action must be one of {sorted(ACTION_SPACES)}, got {self.action!r}"
             )
+        if self.frame not in FRAMES:
+            raise ValueError(f"{name}.frame must be one of {FRAMES}, got {self.frame!r}")
         if not isinstance(self.backbone, PointNet2Config):
             raise ValueError(f"{name}.backbone must be a PointNet2Config, got {self.backbone!r}")
-        for width in ("point_encoding", "action_encoding", "latent", "hidden"):
+        for width in ("point_encoding", "action_encoding", "latent", "hidden", "critic_layers"):
             value = getattr(self, width)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"{name}.{width} must be a positive int, got {value!r}")
@@ -303,11 +324,14 @@ class ModuleConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> ModuleConfig:
-        """Inverse of :meth:`to_dict`; unknown or missing keys raise ``ValueError``."""
+        """Inverse of :meth:`to_dict`; unknown keys, or missing keys other than the ones
+        added after the first release (``ADDED_FIELDS``, given their defaults), raise
+        ``ValueError``."""
         if not isinstance(data, dict):
             raise ValueError(f"ModuleConfig must be read from a dict, got {type(data).__name__}")
         names = {f.name for f in fields(cls)}
-        unknown, missing = sorted(set(data) - names), sorted(names - set(data))
+        unknown = sorted(set(data) - names)
+        missing = sorted(names - set(data) - set(ADDED_FIELDS))
         if unknown or missing:
             raise ValueError(
                 f"ModuleConfig fields do not match: unknown {unknown}, missing {missing}; "
@@ -325,6 +349,42 @@ def input_features(normals: Tensor, is_object: Tensor) -> Tensor:
     """The backbone's per-point input features: (B, N, 3) normals and (B, N) object
     flags -> (B, N, 4) = (normal, is_object as 0/1)."""
     return torch.cat([normals, is_object.to(normals.dtype).unsqueeze(-1)], -1)
+
+
+def canonical_turn(points: np.ndarray, is_object: np.ndarray) -> float:
+    """The angle (rad) about the vertical that turns the principal horizontal axis of the
+    object points onto +x (0 when there are fewer than 3 object points).
+
+    The axis' sign is the one along which the points' third moment is positive, so a
+    cloud turned by a is turned back by the returned angle minus a (equivariance) unless
+    the object is symmetric along its axis; training turns by a random half turn too."""
+    xy = np.asarray(points, np.float64)[np.asarray(is_object, bool), :2]
+    if len(xy) < 3:
+        return 0.0
+    xy = xy - xy.mean(0)
+    w, v = np.linalg.eigh(xy.T @ xy)
+    axis = v[:, int(np.argmax(w))]
+    if np.sum((xy @ axis) ** 3) < 0:
+        axis = -axis
+    return float(-math.atan2(axis[1], axis[0]))
+
+
+def rotz(angle: Tensor) -> Tensor:
+    """(...,) angles -> (..., 3, 3) rotations about the vertical."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    z, o = torch.zeros_like(c), torch.ones_like(c)
+    return torch.stack(
+        [torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)], -2
+    )
+
+
+def rotate_actions(space_name: str, actions: Tensor, angle: Tensor) -> Tensor:
+    """Turn interface actions by ``angle`` about the vertical: displacements rotate,
+    grasp orientations are pre-multiplied by Rz(angle)."""
+    if space_name == "push":
+        rz = rotz(angle)[:, :2, :2]
+        return (rz @ actions.unsqueeze(-1)).squeeze(-1)
+    return matrix_to_euler(rotz(angle) @ euler_to_matrix(actions))
 
 
 def gather_features(features: Tensor, idx: Tensor) -> Tensor:
@@ -405,7 +465,8 @@ class CriticNet(nn.Module):
         super().__init__()
         self.point_encoder = _encoder(3, cfg.point_encoding)
         self.action_encoder = _encoder(dim, cfg.action_encoding)
-        self.mlp = _mlp((feat + cfg.point_encoding + cfg.action_encoding, cfg.hidden, 1))
+        hidden = (cfg.hidden,) * cfg.critic_layers
+        self.mlp = _mlp((feat + cfg.point_encoding + cfg.action_encoding, *hidden, 1))
 
     def forward(self, feat: Tensor, point: Tensor, action: Tensor) -> Tensor:
         h = torch.cat([feat, self.point_encoder(point), self.action_encoder(action)], -1)

@@ -48,7 +48,14 @@ from torch import Tensor
 
 from preafford.learning.checkpoint import load_module, save_module
 from preafford.learning.dataset import TrialStore
-from preafford.learning.networks import Module, ModuleConfig, input_features
+from preafford.learning.networks import (
+    Module,
+    ModuleConfig,
+    canonical_turn,
+    input_features,
+    rotate_actions,
+    rotz,
+)
 from preafford.learning.pointnet2 import Hierarchy, PointNet2Config, build_hierarchy, collate
 from preafford.progress import tqdm
 
@@ -159,6 +166,8 @@ class Example:
     labels: np.ndarray  # (K,) float32: success (grasp) or reward (push)
     successes: np.ndarray  # (K,) bool
     shape_key: tuple[str, int]
+    #: A hard-to-grasp object (validation reports the critic on these separately).
+    hard: bool = False
 
     def __post_init__(self) -> None:
         self.contacts = np.atleast_1d(np.asarray(self.contacts, np.int64))
@@ -174,6 +183,8 @@ class ExampleSet:
 
     def __init__(self, examples: list[Example], backbone: PointNet2Config, progress: bool) -> None:
         self.examples = examples
+        #: Per example, the turn into the canonical frame (used when a module asks for it).
+        self.turn = np.array([canonical_turn(e.xyz, e.is_object) for e in examples], np.float64)
         self.hierarchies: list[Hierarchy] = []
         for ex in tqdm(examples, desc="hierarchies", disable=not progress, unit="obs"):
             xyz = torch.from_numpy(ex.xyz)[None]
@@ -187,31 +198,12 @@ class ExampleSet:
         xyz = torch.from_numpy(np.stack([e.xyz for e in exs]))
         nrm = torch.from_numpy(np.stack([e.normals for e in exs]))
         if angle is not None:
-            rz = _rz(torch.from_numpy(angle).float())
+            rz = rotz(torch.from_numpy(angle).float())
             xyz = xyz @ rz.transpose(1, 2)
             nrm = nrm @ rz.transpose(1, 2)
         obj = torch.from_numpy(np.stack([e.is_object for e in exs]))
         h = collate([self.hierarchies[i] for i in idx]).to(device)
         return (xyz.to(device), input_features(nrm, obj).to(device), h, obj.to(device))
-
-
-def _rz(angle: Tensor) -> Tensor:
-    c, s = torch.cos(angle), torch.sin(angle)
-    z, o = torch.zeros_like(c), torch.ones_like(c)
-    return torch.stack(
-        [torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)], -2
-    )
-
-
-def rotate_actions(space_name: str, actions: Tensor, angle: Tensor) -> Tensor:
-    """Turn interface actions by ``angle`` about the vertical: displacements rotate,
-    grasp orientations are pre-multiplied by Rz(angle)."""
-    if space_name == "push":
-        rz = _rz(angle)[:, :2, :2]
-        return (rz @ actions.unsqueeze(-1)).squeeze(-1)
-    from preafford.learning.networks import euler_to_matrix, matrix_to_euler
-
-    return matrix_to_euler(_rz(angle) @ euler_to_matrix(actions))
 
 
 def is_validation(shape: int) -> bool:
@@ -257,6 +249,7 @@ def _example(
         labels,
         successes,
         (meta["category"], int(meta["shape"])),
+        bool(meta.get("hard", False)),
     )
 
 
@@ -449,9 +442,14 @@ def train_module(
             idx = with_success[gen.integers(0, len(with_success), cfg.batch_size)]
         else:
             idx = gen.integers(0, len(data), cfg.batch_size)
-        angle = (
-            gen.uniform(-math.pi, math.pi, cfg.batch_size) if (cfg.rotate and angle_on) else None
-        )
+        if cfg.module.frame == "canonical":
+            # The object's heading is factored out; only the axis' half turn is random.
+            flip = math.pi * gen.integers(0, 2, cfg.batch_size) if cfg.rotate and angle_on else 0.0
+            angle = data.turn[idx] + flip
+        elif cfg.rotate and angle_on:
+            angle = gen.uniform(-math.pi, math.pi, cfg.batch_size)
+        else:
+            angle = None
         xyz, feats, h, obj = data.batch(idx, dev, angle)
         contact, act, label, ok, valid = (torch.from_numpy(a).to(dev) for a in _rows(train_ex, idx))
         if angle is not None:
@@ -566,18 +564,25 @@ def validate_module(
     """Critic accuracy / AUC (grasp) or L1 (push), proposal coverage, affordance L1."""
     module.eval()
     space = module.action_space
-    scores, labels, cover, aff = [], [], [], []
+    scores, labels, cover, aff, hard = [], [], [], [], []
     gen = torch.Generator(device=dev).manual_seed(0)
     for start in range(0, len(val), 16):
         idx = np.arange(start, min(len(val), start + 16))
-        xyz, feats, h, obj = val.batch(idx, dev, None)
+        angle = val.turn[idx] if module.config.frame == "canonical" else None
+        xyz, feats, h, obj = val.batch(idx, dev, angle)
         contact, act, label, ok, valid = (torch.from_numpy(a).to(dev) for a in _rows(val_ex, idx))
+        if angle is not None:
+            turn = torch.from_numpy(np.repeat(angle, act.shape[1])).float().to(dev)
+            act = rotate_actions(space.name, act.reshape(-1, act.shape[-1]), turn).reshape(
+                act.shape
+            )
         f = module.features(xyz, feats, h)
         rows = torch.arange(len(idx), device=dev)
         f_c, p_c = f[rows[:, None], contact][valid], xyz[rows[:, None], contact][valid]
         act, ok = act[valid], ok[valid]
         scores.append(module.critic(f_c, p_c, space.encode(act)[:, None, :])[:, 0].cpu().numpy())
         labels.append(label[valid].cpu().numpy())
+        hard.append(np.repeat([val_ex[i].hard for i in idx], valid.sum(1).cpu().numpy()))
         if ok.any():
             props = module.propose(f_c[ok], p_c[ok], coverage_proposals, gen)
             target = space.encode(act[ok])[:, None, :].expand_as(props)
@@ -595,6 +600,10 @@ def validate_module(
         yb = y > 0.5
         out["critic_accuracy"] = float(((s > 0.5) == yb).mean())
         out["critic_auc"] = _auc(s, yb)
+        # Within hard objects: whether the critic tells the grasps of one kind of object
+        # apart (the overall AUC is dominated by easy-vs-hard).
+        hb = np.concatenate(hard)
+        out["critic_auc_hard"] = _auc(s[hb], yb[hb])
         out["val_success_share"] = float(yb.mean())
     else:
         out["critic_l1"] = float(np.abs(s - y).mean())
@@ -680,6 +689,13 @@ def relay_labels(
                 np.stack([arrs[j][f"{when}_normals"] for j in valid]).astype(np.float32)
             ).to(dev)
             obj = torch.from_numpy(np.stack([arrs[j][f"{when}_is_object"] for j in valid])).to(dev)
+            if grasp_module.config.frame == "canonical":
+                turn = [
+                    canonical_turn(p, o)
+                    for p, o in zip(xyz.cpu().numpy(), obj.cpu().numpy(), strict=True)
+                ]
+                rz = rotz(torch.tensor(turn, dtype=torch.float32)).to(dev)
+                xyz, nrm = xyz @ rz.transpose(1, 2), nrm @ rz.transpose(1, 2)
             h = build_hierarchy(xyz, bb)
             c2 = graspability(grasp_module, xyz, input_features(nrm, obj), h, obj, cfg, gen)
             for j, v in zip(valid, c2.cpu().numpy(), strict=True):

@@ -1,17 +1,23 @@
-"""SAPIEN 3 (PhysX CPU) simulation: fresh world per call, pure (state, action) -> outcome."""
+"""SAPIEN 3 (PhysX CPU) simulation: fresh world per call, pure (state, action) -> outcome.
+
+``push`` and ``grasp`` are the paper's primitives; ``pivot`` (the wall pivot) is an
+extension pre-grasp primitive, reported separately.
+"""
 
 from preafford.sim.primitives import (
     Flags,
     GraspOutcome,
+    PivotOutcome,
     PushOutcome,
     Trajectory,
     grasp,
     grasp_pose,
+    pivot,
     place,
     push,
     surface_distance,
 )
-from preafford.sim.state import Grasp, ObjectState, Push, action_from_dict, grasp_euler
+from preafford.sim.state import Grasp, ObjectState, Pivot, Push, action_from_dict, grasp_euler
 
 __all__ = [
     "Flags",
@@ -19,6 +25,8 @@ __all__ = [
     "GraspOutcome",
     "ObjectState",
     "Observation",
+    "Pivot",
+    "PivotOutcome",
     "Push",
     "PushOutcome",
     "Trajectory",
@@ -27,6 +35,7 @@ __all__ = [
     "grasp_euler",
     "grasp_pose",
     "observe",
+    "pivot",
     "place",
     "push",
     "surface_distance",

@@ -1,4 +1,4 @@
-"""Push and grasp primitives and object placement: pure functions of (state, action).
+"""Push, grasp and pivot primitives and object placement: pure functions of (state, action).
 
 ``push(scene, obj, state, Push) -> (ObjectState, PushOutcome)`` (paper eq. 1)
     Fingers closed and pointing down, closing axis perpendicular to the push. The gripper
@@ -14,6 +14,14 @@
     point and ``dive`` beyond it (so the pads close around material, not its skin); close; lift
     by ``lift_height``; hold ``hold_time``. Success: the object rose more than theta_v,
     rotated less than theta_r relative to the hand, and slipped less than ``max_slip``.
+
+``pivot(scene, obj, state, Pivot) -> (ObjectState, PivotOutcome)`` (extension, not in the
+paper)
+    The wall pivot: a horizontal push never tilts a flat object lying against a wall
+    (notes/sapien.md), so this second pre-grasp primitive lifts the end face far from the
+    wall by friction, closed loop on the object's pose, until the object stands against
+    the wall; then the gripper retreats upwards. A standing object offers a top-down grasp
+    across its thickness. Report its results separately from the paper's push.
 
 ``place(scene, obj, seed, near=None) -> ObjectState``
     Drop with random yaw and a small tilt at a random spot of the scene's free area, or
@@ -34,7 +42,7 @@ from scipy.spatial.transform import Rotation
 from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.geometry.objects import ObjectSpec
 from preafford.geometry.scenes import SceneSpec
-from preafford.sim.state import Grasp, ObjectState, Push
+from preafford.sim.state import Grasp, ObjectState, Pivot, Push
 from preafford.sim.world import World, support_floor_z
 
 #: Largest tilt (rad) of a dropped object (the paper's "small tilt").
@@ -47,6 +55,8 @@ PLACE_NEAR_DISTANCE = (0.02, 0.15)
 MAX_START_PENETRATION = 0.005
 #: Contact queries run every this many steps (they cost about as much as a step).
 CONTACT_EVERY = 4
+#: Where the gripper waits out of the way (far above the scene, pointing down).
+_PARK = sapien.Pose([0.0, 0.0, 5.0], [0.0, 1.0, 0.0, 0.0])
 
 
 # ---------------------------------------------------------------------------- outcomes
@@ -76,7 +86,7 @@ class Trajectory:
 
 @dataclass
 class Flags:
-    """Safety flags shared by both primitives."""
+    """Safety flags shared by all primitives."""
 
     fell_off: bool = False  # object ended off the table (below the lowest support, or on the floor)
     gripper_collision: bool = False  # gripper pressed the environment above the force threshold
@@ -133,6 +143,37 @@ class GraspOutcome:
         return d
 
 
+@dataclass
+class PivotOutcome:
+    """Outcome of the wall pivot (an extension primitive, not in the paper)."""
+
+    state_before: ObjectState
+    state_after: ObjectState
+    contacted: bool  # the fingertips touched the object
+    tilt: float  # final angle (rad) of the object's initial up axis from the vertical
+    max_tilt: float  # largest tilt (rad) about the pivot axis during the lift (signed: > 0 over)
+    object_displacement: tuple[float, float]  # xy motion of the object frame (m)
+    rotation: float  # object rotation angle between before and after (rad)
+    yaw_change: float  # turn about the vertical of the object's tilt axis (rad, wrapped)
+    lift_time: float  # duration of the closed-loop lift, hold included (s)
+    reason: str  # how the lift ended, in words
+    flags: Flags
+    trajectory: Trajectory
+    sim_time: float
+
+    @property
+    def safe(self) -> bool:
+        f = self.flags
+        return not (f.fell_off or f.gripper_collision or f.start_in_collision or f.blew_up)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["state_before"] = self.state_before.to_dict()
+        d["state_after"] = self.state_after.to_dict()
+        d["safe"] = self.safe
+        return d
+
+
 # ---------------------------------------------------------------------------- helpers
 
 
@@ -186,6 +227,18 @@ def _quat_wxyz(rot: Rotation) -> np.ndarray:
 
 def _pose(p: np.ndarray, q: np.ndarray) -> sapien.Pose:
     return sapien.Pose(np.asarray(p, np.float32), np.asarray(q, np.float32))
+
+
+def _fingers_down(u: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) quaternion of the gripper pointing down with its x axis along the
+    horizontal unit vector ``u`` (the closing axis across it)."""
+    return _quat_wxyz(Rotation.from_euler("xyz", [math.pi, 0.0, math.atan2(u[1], u[0])]))
+
+
+def _park_and_settle(world: World) -> None:
+    """Move the gripper out of the scene and let the object come to rest."""
+    world.gripper.teleport(_PARK, 0.0)
+    world.settle(sample=lambda: None)
 
 
 class _Runner:
@@ -248,6 +301,37 @@ class _Runner:
             if self.flags.blew_up:
                 return
 
+    def slide(
+        self,
+        start: np.ndarray,
+        u: np.ndarray,
+        q: np.ndarray,
+        speed: float,
+        horizon: float,
+        further: float,
+        threshold: float | None = None,
+    ) -> tuple[np.ndarray, float, float | None]:
+        """Drive the gripper horizontally along the unit xy vector ``u`` from ``start`` at
+        ``speed`` until it first touches the object and then ``further`` (m), or until it
+        has travelled ``horizon`` (m). Returns (last target, travel, travel at first
+        contact or None)."""
+        step_len = speed * self.w.dt
+        pos = start.copy()
+        traveled = 0.0
+        end_at = horizon
+        contact_at = None
+        self.w.gripper.set_velocity(np.array([*(u * speed), 0.0]))
+        while traveled < end_at and not self.flags.blew_up:
+            traveled = min(end_at, traveled + step_len)
+            pos = start + np.array([*(u * traveled), 0.0])
+            self.w.gripper.set_target(_pose(pos, q))
+            _, f_obj = self.step(threshold)
+            if contact_at is None and f_obj > 0:
+                contact_at = traveled
+                end_at = min(horizon, contact_at + further)
+        self.w.gripper.set_velocity(np.zeros(3))
+        return pos, traveled, contact_at
+
     def finish(self) -> None:
         self.traj.record(self.w)
 
@@ -273,6 +357,18 @@ def _check_state(world: World, state: ObjectState) -> None:
 def _fell_off(world: World, scene: SceneSpec, cfg: SimConfig) -> bool:
     low = world.object_lowest_z()
     return low < support_floor_z(scene) - cfg.fell_off_margin or world.contacts().object_floor > 0
+
+
+def _conclude(
+    world: World, runner: _Runner, scene: SceneSpec, state: ObjectState, cfg: SimConfig
+) -> ObjectState:
+    """Close the trajectory, set the blew-up and fell-off flags; the final object state
+    (the start state if the simulation blew up)."""
+    runner.finish()
+    runner.flags.blew_up = runner.flags.blew_up or world.blew_up()
+    after = state if runner.flags.blew_up else world.object_state()
+    runner.flags.fell_off = (not runner.flags.blew_up) and _fell_off(world, scene, cfg)
+    return after
 
 
 # ---------------------------------------------------------------------------- push
@@ -305,7 +401,7 @@ def push(
     start_xy = contact[:2] - u * back
     tip_h = max(contact[2] - pc.below_contact, float(verts[:, 2].min()) + pc.min_tip_height)
     tip_z = cfg.gripper.tip_z
-    q = _quat_wxyz(Rotation.from_euler("xyz", [math.pi, 0.0, math.atan2(u[1], u[0])]))
+    q = _fingers_down(u)
     low = np.array([*start_xy, tip_h + tip_z])
     high = low + np.array([0.0, 0.0, pc.approach_height])
 
@@ -323,31 +419,15 @@ def push(
         )
         # Horizontal: until first contact, then |d| further (or give up past the object).
         horizon = back + length + 0.05
-        step_len = pc.speed * world.dt
-        pos = reached.copy()
-        traveled = 0.0
-        end_at = horizon
-        contact_at = None
-        world.gripper.set_velocity(np.array([*(u * pc.speed), 0.0]))
-        while traveled < end_at and not runner.flags.blew_up:
-            traveled = min(end_at, traveled + step_len)
-            pos = reached + np.array([*(u * traveled), 0.0])
-            world.gripper.set_target(_pose(pos, q))
-            f_env, f_obj = runner.step(pc.collision_force)
-            if contact_at is None and f_obj > 0:
-                contact_at = traveled
-                end_at = min(horizon, contact_at + length)
-        world.gripper.set_velocity(np.zeros(3))
+        pos, traveled, contact_at = runner.slide(
+            reached, u, q, pc.speed, horizon, length, pc.collision_force
+        )
         contacted = contact_at is not None
         traveled_after = (traveled - contact_at) if contacted else 0.0
         if not runner.flags.blew_up:
             runner.move(pos, pos + np.array([0.0, 0.0, pc.approach_height]), q, pc.vertical_speed)
-            world.gripper.teleport(sapien.Pose([0.0, 0.0, 5.0], [0.0, 1.0, 0.0, 0.0]), 0.0)
-            world.settle(sample=lambda: None)
-    runner.finish()
-    runner.flags.blew_up = runner.flags.blew_up or world.blew_up()
-    after = state if runner.flags.blew_up else world.object_state()
-    runner.flags.fell_off = (not runner.flags.blew_up) and _fell_off(world, scene, cfg)
+            _park_and_settle(world)
+    after = _conclude(world, runner, scene, state, cfg)
     moved = np.asarray(after.position[:2]) - np.asarray(state.position[:2])
     go = (
         float(np.linalg.norm(u * traveled_after - moved))
@@ -368,6 +448,280 @@ def push(
         sim_time=world.time,
     )
     return after, out
+
+
+# ---------------------------------------------------------------------------- pivot
+
+
+def _axis_turn(before: ObjectState, after: ObjectState, axis: np.ndarray) -> float:
+    """Signed turn (rad) about the vertical of the object-fixed vector that is the
+    horizontal ``axis`` in ``before``: the yaw of an object that may also have tilted
+    about that axis (where :func:`_yaw_change` is ill-defined)."""
+    r0 = Rotation.from_quat(np.roll(np.asarray(before.quat), -1))
+    r1 = Rotation.from_quat(np.roll(np.asarray(after.quat), -1))
+    a1 = (r1 * r0.inv()).apply(axis)
+    if math.hypot(a1[0], a1[1]) < 1e-6:
+        return 0.0
+    turn = math.atan2(a1[1], a1[0]) - math.atan2(axis[1], axis[0])
+    return (turn + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _tilt_from_vertical(quat: tuple[float, ...], up_local: np.ndarray) -> float:
+    """Angle (rad) between the object-frame vector ``up_local`` in pose ``quat`` and +z."""
+    up = Rotation.from_quat(np.roll(np.asarray(quat), -1)).apply(up_local)
+    return math.acos(float(np.clip(up[2], -1.0, 1.0)))
+
+
+def pivot(
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    action: Pivot,
+    cfg: SimConfig = DEFAULT_SIM,
+) -> tuple[ObjectState, PivotOutcome]:
+    """Execute a wall pivot (extension primitive); returns the settled state and outcome.
+
+    Fingers closed and pointing down (closing axis across ``action.direction``), the
+    gripper is teleported above a start point behind the object on the line through the
+    contact point along the direction, lowered until its fingertips are at the contact
+    point's height (clamped into the object's vertical extent) and moved along the
+    direction until they touch the object. They press on for ``seat_time`` (the object
+    settles against the wall), then lift the end closed loop on the object's pose (see
+    ``_pivot_lift``): the tilt follows a reference ramping at ``rotation_rate`` to
+    ``target_tilt``. The lift ends once the object stands (``stand_tilt``) and rests for
+    ``hold_time``, when its support slides more than ``max_slide`` (nothing takes the
+    horizontal load), when the fingertip loses the end face, or after ``max_duration``;
+    the gripper then backs off along the object's long axis, retreats upwards and the
+    object settles. Raises ValueError for a contact point off the object, an object too
+    thin to press, or a state that penetrates the scene.
+    """
+    vc = cfg.pivot
+    _check_contact(obj, state, action.contact, vc.max_contact_distance, "pivot")
+    u2 = np.asarray(action.direction, dtype=float)
+    u = np.array([u2[0], u2[1], 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    contact = np.asarray(action.contact, dtype=float)
+    verts = _object_vertices_world(obj, state)
+    low_z, high_z = float(verts[:, 2].min()), float(verts[:, 2].max())
+    tip_lo, tip_hi = low_z + vc.min_tip_height, high_z - vc.min_face_overlap
+    if tip_lo > tip_hi:
+        raise ValueError(
+            f"object is {(high_z - low_z) * 1000:.1f} mm tall: too thin for a pivot (needs > "
+            f"{(vc.min_tip_height + vc.min_face_overlap) * 1000:.1f} mm)"
+        )
+    tip_h = float(np.clip(contact[2], tip_lo, tip_hi))
+    behind = max(0.0, float(np.max((contact[:2] - verts[:, :2]) @ u2)))
+    # Arc radius: how far the object reaches ahead of the contact point (to its pivot).
+    arm = max(float(np.max((verts - contact) @ u)), cfg.gripper.finger_width)
+    # Gripper origin relative to the fingers' leading lower edge (the pressing edge).
+    offset = np.array([*(-u2 * cfg.gripper.finger_width / 2), cfg.gripper.tip_z])
+    q = _fingers_down(u2)
+    low = np.array([*(contact[:2] - u2 * (behind + vc.start_gap)), tip_h]) + offset
+    high = low + up * vc.approach_height
+    up_local = Rotation.from_quat(np.roll(np.asarray(state.quat), -1)).inv().apply(up)
+
+    world = World(scene, obj, state, cfg)
+    _check_state(world, state)
+    world.gripper.teleport(_pose(high, q), 0.0)
+    runner = _Runner(world, cfg)
+    contacted = False
+    max_tilt = 0.0
+    lift_time = 0.0
+    if _start_collides(world, runner, cfg.grasp.start_penetration):
+        runner.flags.start_in_collision = True
+        reason = "the start pose collides with the scene or the object"
+    else:
+        reached = runner.move(
+            high, low, q, vc.vertical_speed, vc.collision_force, stop_force=vc.collision_force
+        )
+        horizon = behind + vc.start_gap + vc.approach_overshoot
+        pos, _, contact_at = runner.slide(
+            reached, u2, q, vc.approach_speed, horizon, 0.0, vc.collision_force
+        )
+        contacted = contact_at is not None
+        reason = "the fingers never touched the object"
+        n = u
+        if contacted and not runner.flags.blew_up:
+            pos, n, max_tilt, lift_time, reason = _pivot_lift(runner, obj, cfg, u, q, offset, arm)
+        if not runner.flags.blew_up:
+            back = pos - n * (vc.press_depth + vc.release_distance)
+            runner.move(pos, back, q, vc.vertical_speed)
+            runner.move(back, back + up * vc.approach_height, q, vc.vertical_speed)
+            _park_and_settle(world)
+    after = _conclude(world, runner, scene, state, cfg)
+    if runner.flags.blew_up:
+        reason = "the simulation blew up"
+    moved = np.asarray(after.position[:2]) - np.asarray(state.position[:2])
+    out = PivotOutcome(
+        state_before=state,
+        state_after=after,
+        contacted=contacted,
+        tilt=_tilt_from_vertical(after.quat, up_local),
+        max_tilt=max_tilt,
+        object_displacement=(float(moved[0]), float(moved[1])),
+        rotation=_rotation_angle(np.asarray(state.quat), np.asarray(after.quat)),
+        yaw_change=_axis_turn(state, after, np.cross(up, u)),
+        lift_time=lift_time,
+        reason=reason,
+        flags=runner.flags,
+        trajectory=runner.traj,
+        sim_time=world.time,
+    )
+    return after, out
+
+
+def _object_frame(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrix and position of the object's frame now (float64)."""
+    m = world.object_pose().to_transformation_matrix().astype(np.float64)
+    return m[:3, :3], m[:3, 3]
+
+
+#: Vertices within this height (m) of an object's lowest point form its support.
+SUPPORT_BAND = 0.002
+
+
+def _support_front(verts: np.ndarray, rot: np.ndarray, p: np.ndarray, u: np.ndarray) -> float:
+    """How far along ``u`` the object's support (its lowest vertices) reaches (m): it
+    stays put against a wall while the object tilts, and slides along when nothing holds it."""
+    world = verts @ rot.T + p
+    low = world[:, 2] <= float(world[:, 2].min()) + SUPPORT_BAND
+    return float(np.max(world[low] @ u))
+
+
+def _slid(slide: float) -> str:
+    return f"the object slid {slide * 1000:.0f} mm instead of tilting: nothing takes the load"
+
+
+def _pivot_lift(
+    runner: _Runner,
+    obj: ObjectSpec,
+    cfg: SimConfig,
+    u: np.ndarray,
+    q: np.ndarray,
+    offset: np.ndarray,
+    arm: float,
+) -> tuple[np.ndarray, np.ndarray, float, float, str]:
+    """The closed-loop part of :func:`pivot`, from the first touch on.
+
+    Force control through the root drive's spring: every step the target lies the press
+    depth beyond the fingertip along the object's press axis (its long axis, rotating with
+    it: a normal force) and ``lead`` along its lift axis (the end's arc: a friction force),
+    with ``lead`` from a PD law on the tilt error against a ramped reference, bounded by
+    ``max_lead_ratio`` times the press depth so the fingertip does not slip. The drive's
+    velocity target is the velocity of the object's point under the fingertip, so its
+    damping holds the fingertip on that point rather than dragging against the motion.
+    Returns (last gripper target, last press axis, largest tilt, duration, how it ended).
+    """
+    vc = cfg.pivot
+    w = runner.w
+    dt = w.dt
+    up = np.array([0.0, 0.0, 1.0])
+    verts = np.asarray(obj.vertices, dtype=float)
+    rot, p = _object_frame(w)
+    front0 = _support_front(verts, rot, p, u)
+    # Seat: press the end face straight along u so the object settles against its support
+    # (turns flush with a wall it touched with a corner) before the lift begins.
+    # The press is a force (the target moves with the fingertip) and the drive's velocity
+    # target is the object's, so the fingertip follows the end sideways while it turns.
+    seat_steps = max(1, int(round(vc.seat_time / dt)))
+    for i in range(seat_steps):
+        root = np.asarray(w.gripper.pose().p, dtype=float)
+        here = rot.T @ (root - offset - p)
+        rot_prev, p_prev = rot, p
+        w.gripper.set_target(_pose(root + u * vc.press_depth, q))
+        runner.step(vc.collision_force)
+        rot, p = _object_frame(w)
+        w.gripper.set_velocity((rot @ here + p - (rot_prev @ here + p_prev)) / dt)
+        if runner.flags.blew_up:
+            return root, u, 0.0, (i + 1) * dt, "the simulation blew up"
+        if (i + 1) % CONTACT_EVERY == 0:
+            slide = _support_front(verts, rot, p, u) - front0
+            if slide > vc.max_slide:
+                w.gripper.set_velocity(np.zeros(3))
+                return root, u, 0.0, (i + 1) * dt, _slid(slide)
+    # The press axis (u) and the lift axis (up) in the object's frame at the start.
+    n_local = rot.T @ u
+    t_local = rot.T @ up
+    tip = np.asarray(w.gripper.pose().p, dtype=float) - offset
+    start_local = rot.T @ (tip - p)
+    face_top = float(np.max(verts @ t_local))  # the end face's edge along the lift axis
+    box_lo, box_hi = verts.min(axis=0), verts.max(axis=0)  # the object's own bounding box
+    # Effective mass (kg) at the fingertip: the object turning about its far edge
+    # (m L^2 / 3 at radius L), the gripper moving with the fingertip, and the drive's
+    # damping, whose velocity target (the object's motion over the last step) lags by one
+    # step and so acts as an added mass of damping x timestep.
+    gc = cfg.gripper
+    mass = obj.mass / 3.0 + gc.palm_mass + 2 * gc.finger_mass + gc.drive_damping * dt
+    gain = mass * arm / gc.drive_stiffness  # lead (m) per angular acceleration (rad/s^2)
+    bw = vc.lift_bandwidth
+    theta_prev = theta_ref = 0.0
+    max_tilt = 0.0
+    hold = max(1, int(round(vc.hold_time / dt)))
+    held = 0
+    rot_prev, p_prev = rot, p
+    target = tip + offset
+    n = u
+    reason = ""
+    n_steps = max(1, int(round(vc.max_duration / dt)))
+    done = 0
+    for i in range(n_steps):
+        rot, p = _object_frame(w)
+        tip = np.asarray(w.gripper.pose().p, dtype=float) - offset
+        here = rot.T @ (tip - p)  # the fingertip in the object's frame
+        n = rot @ n_local
+        lift = rot @ t_local
+        # Tilt: how far the object's initial up axis has turned from the vertical, signed
+        # positive when it leans forward (along u), as PivotOutcome.tilt measures it.
+        horizontal = math.hypot(float(lift[0]), float(lift[1]))
+        theta = math.atan2(math.copysign(horizontal, float(lift @ u)), float(lift[2]))
+        omega = (theta - theta_prev) / dt if i else 0.0
+        theta_prev = theta
+        max_tilt = max(max_tilt, theta)
+        new_ref = min(vc.target_tilt, theta_ref + vc.rotation_rate * dt, theta + vc.max_tilt_lag)
+        omega_ref = (new_ref - theta_ref) / dt
+        theta_ref = new_ref
+        accel = bw * bw * (theta_ref - theta) + 2.0 * bw * (omega_ref - omega)
+        # Press less as the object rises: on an upright object a press on its top end
+        # acts like extra weight on an inverted pendulum and tips it away from the wall.
+        rise = min(1.0, max(0.0, theta / (0.5 * math.pi)))
+        depth = vc.press_depth + (vc.upright_press_depth - vc.press_depth) * rise
+        bound = vc.max_lead_ratio * depth
+        lead = float(np.clip(gain * accel, -bound, bound))
+        holding = theta_ref >= vc.target_tilt
+        target = tip + n * depth + lift * lead + offset
+        # Velocity of the object's point under the fingertip.
+        vel = (rot @ here + p - (rot_prev @ here + p_prev)) / dt
+        w.gripper.set_velocity(vel)
+        rot_prev, p_prev = rot, p
+        w.gripper.set_target(_pose(target, q))
+        runner.step(vc.collision_force)
+        done = i + 1
+        if runner.flags.blew_up:
+            reason = "the simulation blew up"
+            break
+        if holding:
+            # Hold until the object stands and has come to rest for hold_time.
+            still = abs(omega) < cfg.physics.rest_angular_speed
+            held = held + 1 if still and theta >= vc.stand_tilt else 0
+            if held >= hold:
+                reason = f"the object stands ({math.degrees(theta):.0f} deg)"
+                break
+        if done % CONTACT_EVERY == 0:
+            backed_off = float((start_local - here) @ n_local) > vc.lost_distance
+            outside = bool(np.any(here < box_lo - vc.lost_distance))
+            outside = outside or bool(np.any(here > box_hi + vc.lost_distance))
+            if backed_off or outside or here @ t_local > face_top:
+                reason = f"the fingertip lost the object at {math.degrees(theta):.0f} deg"
+                break
+            slide = _support_front(verts, rot, p, u) - front0
+            if slide > vc.max_slide:
+                reason = _slid(slide)
+                break
+    w.gripper.set_velocity(np.zeros(3))
+    if not reason:
+        reason = f"timed out after {vc.max_duration:g} s at {math.degrees(theta):.0f} deg"
+    duration = (seat_steps + done) * dt
+    return target, n / max(float(np.linalg.norm(n)), 1e-12), max_tilt, duration, reason
 
 
 # ---------------------------------------------------------------------------- grasp
@@ -549,12 +903,14 @@ def place_near_random_feature(
 __all__ = [
     "Flags",
     "GraspOutcome",
+    "PivotOutcome",
     "PushOutcome",
     "Trajectory",
     "grasp",
     "grasp_pose",
     "grasp_start_free",
     "place",
+    "pivot",
     "place_near_random_feature",
     "push",
     "surface_distance",

@@ -8,6 +8,10 @@ Pushes: a contact point on the visible surface and a horizontal displacement wit
 normally distributed length; optionally the direction is preset towards a feature with a
 Gaussian angular spread (the paper does this in 30% of pre-grasp trials).
 
+Pivots (the wall pivot, an extension primitive, not in the paper): a contact point and a
+horizontal direction, uniform or around a feature's direction like pushes;
+:func:`pivot_contact` gives the scripted contact on the end face away from the wall.
+
 The samplers take surface points with normals (from an Observation, or from the mesh via
 :func:`surface_samples` when no camera is involved), so they never read simulator state.
 """
@@ -19,8 +23,17 @@ import math
 import numpy as np
 import trimesh
 
+from preafford.config import DEFAULT_SIM
 from preafford.geometry.objects import ObjectSpec
-from preafford.sim.state import Grasp, ObjectState, Push, grasp_euler
+from preafford.sim.state import (
+    MIN_DIRECTION_NORM,
+    Grasp,
+    ObjectState,
+    Pivot,
+    Push,
+    finite_vector,
+    grasp_euler,
+)
 
 #: Mean and standard deviation of the push length (m), and its clip range.
 PUSH_LENGTH_MEAN = 0.20
@@ -28,6 +41,11 @@ PUSH_LENGTH_STD = 0.08
 PUSH_LENGTH_RANGE = (0.03, 0.40)
 #: Angular spread (rad) of pushes preset towards a feature.
 PUSH_FEATURE_ANGLE_STD = math.radians(20.0)
+#: Angular spread (rad) of pivot directions preset towards a feature.
+PIVOT_FEATURE_ANGLE_STD = math.radians(20.0)
+#: The scripted pivot contact is found by a ray along the direction that starts this far
+#: (m) behind the object.
+PIVOT_RAY_START = 1.0
 
 
 def surface_samples(
@@ -124,3 +142,67 @@ def axis_grasps(
                     )
                 )
     return out
+
+
+def _direction_angle(rng: np.random.Generator, toward: np.ndarray | None, std: float) -> float:
+    if toward is None:
+        return float(rng.uniform(-math.pi, math.pi))
+    return math.atan2(float(toward[1]), float(toward[0])) + float(rng.normal(0.0, std))
+
+
+def sample_pivot(
+    point: np.ndarray, rng: np.random.Generator, toward: np.ndarray | None = None
+) -> Pivot:
+    """A pivot at ``point`` whose direction is uniform, or around the horizontal vector
+    ``toward`` (e.g. a feature's approach) with a Gaussian spread of
+    ``PIVOT_FEATURE_ANGLE_STD``."""
+    ang = _direction_angle(rng, toward, PIVOT_FEATURE_ANGLE_STD)
+    return Pivot(tuple(map(float, point)), (math.cos(ang), math.sin(ang)))
+
+
+def pivot_contact(
+    obj: ObjectSpec,
+    state: ObjectState,
+    toward: np.ndarray | tuple[float, float],
+    height_fraction: float = DEFAULT_SIM.pivot.contact_height_fraction,
+) -> tuple[float, float, float]:
+    """The scripted pivot contact (an oracle, like :func:`axis_grasps`): the point on the
+    object's end face away from ``toward`` (the horizontal direction to the wall), on the
+    vertical plane along ``toward`` through ``state.position``, ``height_fraction`` of the
+    object's thickness above its lowest point.
+
+    Raises ValueError when ``toward`` is not a non-zero horizontal vector or no face of the
+    object lies at that height.
+    """
+    from scipy.spatial.transform import Rotation
+
+    d = finite_vector(toward, 2, "pivot direction")
+    norm = float(np.linalg.norm(d))
+    if norm < MIN_DIRECTION_NORM:
+        raise ValueError("pivot direction must be a non-zero horizontal vector")
+    if not 0.0 < height_fraction < 1.0:
+        raise ValueError(f"height_fraction must be in (0, 1), got {height_fraction}")
+    u = np.array([d[0] / norm, d[1] / norm, 0.0])
+    rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
+    verts = rot.apply(obj.vertices) + np.asarray(state.position)
+    low, high = float(verts[:, 2].min()), float(verts[:, 2].max())
+    center = np.asarray(state.position, dtype=float)
+    rear = float(np.min(verts @ u))
+    origin = center + u * (rear - float(center @ u) - PIVOT_RAY_START)
+    origin[2] = low + height_fraction * (high - low)
+    mesh = obj.trimesh()
+    mesh.apply_transform(_pose_matrix(rot.as_matrix(), center))
+    hits, _, _ = mesh.ray.intersects_location(origin[None], u[None])
+    if len(hits) == 0:
+        raise ValueError(
+            f"no face of {obj.name!r} at height {origin[2]:.4f} m along {u[:2].tolist()}"
+        )
+    first = hits[int(np.argmin((hits - origin) @ u))]
+    return tuple(float(v) for v in first)
+
+
+def _pose_matrix(rot: np.ndarray, position: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = rot
+    m[:3, 3] = position
+    return m

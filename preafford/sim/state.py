@@ -1,4 +1,8 @@
-"""Plain-data states and actions: what goes into and comes out of the simulator."""
+"""Plain-data states and actions: what goes into and comes out of the simulator.
+
+``Push`` and ``Grasp`` are the paper's actions (eqs. 1 and 2); ``Pivot`` is an extension
+pre-grasp action (the wall pivot, not in the paper; see ``preafford.sim.primitives.pivot``).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,9 @@ import numpy as np
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
+
+#: Direction vectors shorter than this count as zero (no direction).
+MIN_DIRECTION_NORM = 1e-9
 
 
 def finite_vector(values, n: int, what: str) -> np.ndarray:
@@ -95,11 +102,44 @@ class Grasp:
         return {"type": "grasp", **{k: list(v) for k, v in asdict(self).items()}}
 
 
-def action_from_dict(d: dict) -> Push | Grasp:
+@dataclass(frozen=True)
+class Pivot:
+    """Wall pivot, an extension pre-grasp action (not in the paper).
+
+    ``contact`` (world, m) is a point on the object's end face away from the wall: the
+    fingertips press there, at its height. ``direction`` is the horizontal way the end is
+    pushed and lifted over, towards the wall; it is normalised on creation (it must be
+    finite and non-zero).
+    """
+
+    contact: Vec3
+    direction: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contact", _vec(self.contact, 3, "pivot contact"))
+        d = finite_vector(self.direction, 2, "pivot direction")
+        n = float(np.linalg.norm(d))
+        if n < MIN_DIRECTION_NORM:
+            raise ValueError(
+                f"pivot direction must be a non-zero horizontal vector, got {d.tolist()}"
+            )
+        object.__setattr__(self, "direction", tuple(float(v) for v in d / n))
+
+    def to_dict(self) -> dict:
+        return {"type": "pivot", **{k: list(v) for k, v in asdict(self).items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Pivot:
+        return cls(tuple(d["contact"]), tuple(d["direction"]))
+
+
+def action_from_dict(d: dict) -> Push | Grasp | Pivot:
     if d.get("type") == "push":
         return Push(tuple(d["contact"]), tuple(d["displacement"]))
     if d.get("type") == "grasp":
         return Grasp(tuple(d["contact"]), tuple(d["euler"]))
+    if d.get("type") == "pivot":
+        return Pivot.from_dict(d)
     raise ValueError(f"unknown action record {d!r}")
 
 
