@@ -203,3 +203,39 @@ def test_examples_with_different_action_counts_batch_with_a_mask():
             [True, False],
             ("tablet", 0),
         )
+
+
+def test_a_canonical_frame_policy_is_equivariant_to_turning_the_scene():
+    """Turn the observed cloud about the vertical by a: the canonical frame sees the same
+    input, so the world actions proposed at the same point turn by a too."""
+    from dataclasses import replace
+
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.networks import Module, euler_to_matrix
+    from preafford.policy import PolicyConfig
+    from preafford.sim import observe, place
+    from preafford.sim.camera import CameraConfig, network_frame
+
+    torch.manual_seed(0)
+    modules = [
+        Module(ModuleConfig(action=a, backbone=TINY, frame="canonical")) for a in ("push", "grasp")
+    ]
+    policy = PreAffordPolicy(*modules, PolicyConfig(n_points=512))
+    scene, obj = make_scene("edge", 2), make_object("tablet", 2)
+    obs = observe(scene, obj, place(scene, obj, seed=2), seed=5, config=CameraConfig(n_points=512))
+    a = 1.1
+    rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    o = network_frame(obs)
+    turned = replace(
+        obs,
+        points=((obs.points - o) @ rz.T + o).astype(np.float32),
+        normals=(obs.normals @ rz.T).astype(np.float32),
+    )
+    idx = np.flatnonzero(obs.is_object)[:3]
+    for p, q in zip(policy.push_proposals_at(obs, idx), policy.push_proposals_at(turned, idx)):
+        assert q.point_index == p.point_index and q.score == pytest.approx(p.score, abs=1e-4)
+        assert np.allclose(q.displacement, rz[:2, :2] @ np.asarray(p.displacement), atol=1e-4)
+    for p, q in zip(policy.grasp_proposals_at(obs, idx), policy.grasp_proposals_at(turned, idx)):
+        r_p = euler_to_matrix(torch.tensor(p.euler)).numpy()
+        r_q = euler_to_matrix(torch.tensor(q.euler)).numpy()
+        assert np.allclose(r_q, rz @ r_p, atol=1e-3)

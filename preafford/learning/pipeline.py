@@ -48,11 +48,33 @@ class PipelineConfig:
         return d
 
 
+#: Module layout of the CPU presets (see README "Deviations"): the small backbone, a
+#: three-layer critic and the canonical network frame.
+CPU_CRITIC_LAYERS = 3
+CPU_HIDDEN = 256
+CPU_FRAME = "canonical"
+#: The paper's heads: one hidden layer of 128, the world-aligned frame.
+PAPER_HEADS = (1, 128, "world")
+
+
 def _train(
-    action: str, critic: int, affordance: int, backbone: PointNet2Config, batch: int = 16
+    action: str,
+    critic: int,
+    affordance: int,
+    backbone: PointNet2Config,
+    batch: int = 16,
+    critic_layers: int = CPU_CRITIC_LAYERS,
+    hidden: int = CPU_HIDDEN,
+    frame: str = CPU_FRAME,
 ) -> TrainConfig:
     return TrainConfig(
-        module=ModuleConfig(action=action, backbone=backbone),
+        module=ModuleConfig(
+            action=action,
+            backbone=backbone,
+            critic_layers=critic_layers,
+            hidden=hidden,
+            frame=frame,
+        ),
         critic_steps=critic,
         affordance_steps=affordance,
         batch_size=batch,
@@ -64,14 +86,14 @@ PRESETS: dict[str, PipelineConfig] = {
         name="small",
         grasp_trials=2000,
         pregrasp_trials=2000,
-        grasp_train=_train("grasp", 900, 200, PointNet2Config.small()),
-        pregrasp_train=_train("push", 700, 200, PointNet2Config.small()),
+        grasp_train=_train("grasp", 1500, 200, PointNet2Config.small()),
+        pregrasp_train=_train("push", 800, 200, PointNet2Config.small()),
     ),
     "default": PipelineConfig(
         name="default",
         grasp_trials=4000,
         pregrasp_trials=4000,
-        grasp_train=_train("grasp", 2000, 400, PointNet2Config.small()),
+        grasp_train=_train("grasp", 4000, 400, PointNet2Config.small()),
         pregrasp_train=_train("push", 1600, 400, PointNet2Config.small()),
     ),
     "paper": PipelineConfig(
@@ -79,8 +101,8 @@ PRESETS: dict[str, PipelineConfig] = {
         grasp_trials=5000,  # x 8 grasps per state: the paper's 40,000 grasp interactions
         pregrasp_trials=40000,
         n_points=8192,
-        grasp_train=_train("grasp", 30000, 5000, PointNet2Config.paper(), batch=32),
-        pregrasp_train=_train("push", 30000, 5000, PointNet2Config.paper(), batch=32),
+        grasp_train=_train("grasp", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
+        pregrasp_train=_train("push", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
         relay=GraspabilityConfig(top_points=20, proposals=20),
     ),
 }
