@@ -232,10 +232,16 @@ def test_a_canonical_frame_policy_is_equivariant_to_turning_the_scene():
         normals=(obs.normals @ rz.T).astype(np.float32),
     )
     idx = np.flatnonzero(obs.is_object)[:3]
-    for p, q in zip(policy.push_proposals_at(obs, idx), policy.push_proposals_at(turned, idx)):
+    pushes = zip(
+        policy.push_proposals_at(obs, idx), policy.push_proposals_at(turned, idx), strict=True
+    )
+    for p, q in pushes:
         assert q.point_index == p.point_index and q.score == pytest.approx(p.score, abs=1e-4)
         assert np.allclose(q.displacement, rz[:2, :2] @ np.asarray(p.displacement), atol=1e-4)
-    for p, q in zip(policy.grasp_proposals_at(obs, idx), policy.grasp_proposals_at(turned, idx)):
+    grasps = zip(
+        policy.grasp_proposals_at(obs, idx), policy.grasp_proposals_at(turned, idx), strict=True
+    )
+    for p, q in grasps:
         r_p = euler_to_matrix(torch.tensor(p.euler)).numpy()
         r_q = euler_to_matrix(torch.tensor(q.euler)).numpy()
         assert np.allclose(r_q, rz @ r_p, atol=1e-3)
