@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
+from preafford.config import DEFAULT_SIM
 from preafford.geometry import ObjectSpec, SceneSpec
 from preafford.learning.checkpoint import load_module, save_module
 from preafford.learning.networks import (
@@ -35,11 +37,14 @@ from preafford.learning.networks import (
 from preafford.learning.pointnet2 import Hierarchy, build_hierarchy
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, observe, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
+from preafford.sim.gripper import swept_hits
 from preafford.sim.sampling import PUSH_LENGTH_MEAN, PUSH_LENGTH_RANGE, PUSH_LENGTH_STD
 
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
 POLICY_FILE = "policy.json"
+#: Observed points farther than this (m) from every contact are not collision-checked.
+COLLISION_CHECK_RADIUS = 0.3
 SETTINGS = ("no_pregrasp", "random_direction", "center_point", "open_loop", "preafford")
 
 
@@ -56,10 +61,22 @@ class PolicyConfig:
     #: the grasp executed is the best of them by C2.
     grasp_points: int = 10
     grasp_proposals: int = 20
+    #: Candidate points (top by A2) whose m2 proposals are scored before the n2 with the
+    #: highest mean score are kept (>= grasp_points; equal to it: the paper's top n2 by
+    #: A2). A2 is learned from the critic alone, without the collision check, so it also
+    #: ranks points high whose grasps all collide; scoring more candidates finds the
+    #: points where a collision-free grasp exists.
+    grasp_candidates: int = 64
     #: Pushes of the closed loop before the grasp is tried anyway.
     max_steps: int = 4
     #: Points per observation at inference (the camera's n_points).
     n_points: int = 4096
+    #: Give grasp proposals a score of 0 when the open gripper, swept along its approach
+    #: from the pre-grasp pose, passes through observed points (scene or object): a check
+    #: on the observation, not the simulator. The critic never saw such grasps at every
+    #: point (e.g. approaching a flat object's end face with a finger inside the table),
+    #: and maximising over proposals finds exactly where it over-scores.
+    collision_check: bool = True
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -71,6 +88,7 @@ class PolicyConfig:
             "pregrasp_proposals",
             "grasp_points",
             "grasp_proposals",
+            "grasp_candidates",
             "n_points",
         ):
             if int(getattr(self, name)) < 1:
@@ -320,6 +338,8 @@ class PreAffordPolicy:
             back = torch.full((flat.shape[0],), -enc.turn, device=flat.device)
             values = rotate_actions(module.action_space.name, flat, back).reshape(values.shape)
         values = values.cpu().numpy()
+        if module.action_space.name == "grasp" and self.config.collision_check:
+            scores = scores * (self._grasp_hits(enc.obs, idx.cpu().numpy(), values) == 0)
         out = [
             make(
                 int(idx[j]),
@@ -331,6 +351,20 @@ class PreAffordPolicy:
             for k in range(m)
         ]
         return sorted(out, key=lambda s: -s.score)
+
+    def _grasp_hits(self, obs: Observation, idx: np.ndarray, euler: np.ndarray) -> np.ndarray:
+        """(K,) point indices, (K, m, 3) world Euler angles -> (K, m) observed points in
+        the swept gripper volume of each grasp (see PolicyConfig.collision_check)."""
+        k, m = euler.shape[:2]
+        rot = Rotation.from_euler("xyz", euler.reshape(-1, 3)).as_matrix()
+        origins = np.repeat(obs.points[idx].astype(np.float64), m, axis=0)
+        # Only points near the contacts can be hit (the palm is 0.2 m wide).
+        near = np.linalg.norm(obs.points[:, None] - obs.points[idx][None], axis=-1).min(1)
+        pts = obs.points[near < COLLISION_CHECK_RADIUS]
+        hits = swept_hits(
+            DEFAULT_SIM.gripper, pts, rot, origins, DEFAULT_SIM.grasp.pregrasp_distance
+        )
+        return hits.reshape(k, m)
 
     def push_proposals_at(
         self, obs: Observation, point_indices, m: int | None = None
@@ -363,10 +397,19 @@ class PreAffordPolicy:
     def grasp_proposals(
         self, obs: Observation, maps: AffordanceMaps | None = None
     ) -> list[ScoredGrasp]:
-        """The necessity check's proposals: top n2 points by A2 x m2 proposals, best first."""
+        """The necessity check's proposals, best first: of the top ``grasp_candidates``
+        points by A2, the n2 whose m2 proposals score highest on average."""
         maps = maps or self.affordance_maps(obs)
-        top = self._top_object_points(maps.grasp, obs, self.config.grasp_points)
-        return self.grasp_proposals_at(obs, top)
+        n2 = self.config.grasp_points
+        top = self._top_object_points(maps.grasp, obs, max(n2, self.config.grasp_candidates))
+        props = self.grasp_proposals_at(obs, top)
+        if len(top) <= n2:
+            return props
+        total: dict[int, float] = {}
+        for g in props:
+            total[g.point_index] = total.get(g.point_index, 0.0) + g.score
+        keep = set(sorted(total, key=lambda i: (-total[i], i))[:n2])
+        return [g for g in props if g.point_index in keep]
 
     def graspability(self, obs: Observation) -> float:
         """c2_hat (eq. 3)."""

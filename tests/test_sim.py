@@ -211,3 +211,25 @@ def test_wall_push_leaves_the_slab_flat_and_ungraspable():
     trials = [_feature_trial("wall", seed) for seed in range(5)]
     assert all(tilt_deg(after) < 2.0 for _, _, after in trials)
     assert not any(after for _, after, _ in trials)
+
+
+def test_swept_gripper_volume_sees_a_table_under_the_fingertips():
+    from preafford.config import DEFAULT_SIM
+    from preafford.sim.gripper import swept_hits
+
+    cfg = DEFAULT_SIM.gripper
+    g = np.mgrid[-0.2:0.2:0.005, -0.2:0.2:0.005].reshape(2, -1).T
+    table = np.column_stack([g, np.zeros(len(g))])  # a plane of points at z = 0
+    down = Rotation.from_euler("xyz", [math.pi, 0.0, 0.3]).as_matrix()[None]  # top-down
+    # The fingertips reach tip_z ahead of the grasp origin (here: below it).
+    low = swept_hits(cfg, table, down, np.array([[0.0, 0.0, cfg.tip_z - 0.005]]), 0.08)
+    high = swept_hits(cfg, table, down, np.array([[0.0, 0.0, cfg.tip_z + 0.005]]), 0.08)
+    assert low[0] > 0 and high[0] == 0
+    # Between the open fingers there is room: points there are no collision.
+    gap = np.array([[0.0, 0.0, 0.0], [0.0, cfg.max_opening / 2 - 0.005, 0.0]])
+    side = Rotation.from_euler("xyz", [math.pi, 0.0, 0.0]).as_matrix()[None]
+    assert swept_hits(cfg, gap, side, np.zeros((1, 3)), 0.08)[0] == 0
+    # Approaching from above sweeps the palm through what lies above the grasp.
+    above = np.array([[0.0, 0.0, cfg.finger_length - cfg.tip_z + cfg.palm_size[2] + 0.05]])
+    assert swept_hits(cfg, above, side, np.zeros((1, 3)), 0.08)[0] == 1
+    assert swept_hits(cfg, above, side, np.zeros((1, 3)), 0.0)[0] == 0

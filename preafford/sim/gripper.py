@@ -167,3 +167,45 @@ class Gripper:
 
     def opening(self) -> float:
         return float(np.sum(self.articulation.qpos))
+
+
+def swept_hits(
+    cfg: GripperConfig,
+    points: np.ndarray,
+    rotations: np.ndarray,
+    origins: np.ndarray,
+    approach_distance: float,
+    margin: float = 0.002,
+) -> np.ndarray:
+    """How many ``points`` (N, 3) lie inside the volume the open gripper sweeps while it
+    approaches each grasp: fingers at ``max_opening`` and the palm, moved from
+    ``approach_distance`` behind the grasp pose to it. Grasp poses are ``rotations``
+    (M, 3, 3) (columns: gripper x, closing y, approach z in the world) and ``origins``
+    (M, 3). Boxes are shrunk by ``margin`` (m) so points on a pad's surface do not count.
+    Returns (M,) counts; a grasp with hits would start in, or run into, what was seen.
+
+    The fingertip chamfer is ignored (the finger is taken as its bounding box), which
+    errs on the side of a collision."""
+    pts = np.asarray(points, np.float64)
+    rot = np.asarray(rotations, np.float64)
+    org = np.asarray(origins, np.float64)
+    local = np.einsum("mnk,mkj->mnj", pts[None] - org[:, None], rot)  # (M, N, 3)
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    z_base = cfg.tip_z - cfg.finger_length
+    half_open = cfg.max_opening / 2
+    px, py, pz = cfg.palm_size
+    m = margin
+    in_finger = (
+        (np.abs(x) < cfg.finger_width / 2 - m)
+        & (np.abs(y) > half_open + m)
+        & (np.abs(y) < half_open + cfg.finger_thickness - m)
+        & (z > z_base - approach_distance + m)
+        & (z < cfg.tip_z - m)
+    )
+    in_palm = (
+        (np.abs(x) < px / 2 - m)
+        & (np.abs(y) < py / 2 - m)
+        & (z > z_base - pz - approach_distance + m)
+        & (z < z_base - m)
+    )
+    return (in_finger | in_palm).sum(-1)
