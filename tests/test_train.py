@@ -245,3 +245,29 @@ def test_a_canonical_frame_policy_is_equivariant_to_turning_the_scene():
         r_p = euler_to_matrix(torch.tensor(p.euler)).numpy()
         r_q = euler_to_matrix(torch.tensor(q.euler)).numpy()
         assert np.allclose(r_q, rz @ r_p, atol=1e-3)
+
+
+def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.networks import Module
+    from preafford.policy import PolicyConfig
+    from preafford.sim import observe, place
+    from preafford.sim.camera import CameraConfig
+
+    torch.manual_seed(1)
+    mods = [Module(ModuleConfig(action=a, backbone=TINY)) for a in ("push", "grasp")]
+    scene, obj = make_scene("edge", 3), make_object("tablet", 3)
+    obs = observe(scene, obj, place(scene, obj, seed=3), seed=1, config=CameraConfig(n_points=512))
+    idx = np.flatnonzero(obs.is_object)[:8]
+    on = PreAffordPolicy(*mods, PolicyConfig(n_points=512)).grasp_proposals_at(obs, idx)
+    off = PreAffordPolicy(*mods, PolicyConfig(n_points=512, collision_check=False))
+    raw = {(g.point_index, g.euler): g.score for g in off.grasp_proposals_at(obs, idx)}
+    policy = PreAffordPolicy(*mods, PolicyConfig(n_points=512))
+    hits = [
+        policy._grasp_hits(obs, np.array([g.point_index]), np.array([[g.euler]]))[0, 0]
+        for g in on
+    ]
+    # A flat tablet on the table: most random grasps put a finger into the table.
+    assert sum(h > 0 for h in hits) > len(hits) // 2
+    for g, h in zip(on, hits, strict=True):
+        assert g.score == (0.0 if h > 0 else pytest.approx(raw[(g.point_index, g.euler)]))
