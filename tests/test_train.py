@@ -264,8 +264,7 @@ def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
     raw = {(g.point_index, g.euler): g.score for g in off.grasp_proposals_at(obs, idx)}
     policy = PreAffordPolicy(*mods, PolicyConfig(n_points=512))
     hits = [
-        policy._grasp_hits(obs, np.array([g.point_index]), np.array([[g.euler]]))[0, 0]
-        for g in on
+        policy._grasp_hits(obs, np.array([g.point_index]), np.array([[g.euler]]))[0, 0] for g in on
     ]
     # A flat tablet on the table: most random grasps put a finger into the table.
     assert sum(h > 0 for h in hits) > len(hits) // 2
