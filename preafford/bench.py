@@ -74,8 +74,13 @@ def bench_collect(trials: int = 40) -> dict:
             cfg = CollectConfig(kind=kind, shard_size=max(1, trials // 4))
             collect(cfg, Path(d) / "warm", 2, workers=1, progress=False)  # imports, caches
             report = collect(cfg, Path(d) / kind, trials, start=10_000, workers=1, progress=False)
+        # A grasp trial executes grasps_per_state grasps from one observed state.
+        per_trial = cfg.grasps_per_state if kind == "grasp" else 1
         out[f"{kind}_s_per_trial"] = report.seconds / trials
-        out[f"{kind}_interactions_per_core_hour"] = round(3600.0 * trials / report.seconds)
+        out[f"{kind}_trials_per_core_hour"] = round(3600.0 * trials / report.seconds)
+        out[f"{kind}_interactions_per_core_hour"] = round(
+            3600.0 * trials * per_trial / report.seconds
+        )
         out[f"{kind}_success_share" if kind == "grasp" else "pregrasp_safe_share"] = (
             report.successes / trials
         )

@@ -43,8 +43,9 @@ from preafford.sim.sampling import PUSH_LENGTH_MEAN, PUSH_LENGTH_RANGE, PUSH_LEN
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
 POLICY_FILE = "policy.json"
-#: Observed points farther than this (m) from every contact are not collision-checked.
-COLLISION_CHECK_RADIUS = 0.3
+#: Observed points farther than this (m) from a grasp's contact are not collision-checked:
+#: the open gripper swept 0.08 m back reaches < 0.22 m from its grasp point.
+COLLISION_CHECK_RADIUS = 0.25
 SETTINGS = ("no_pregrasp", "random_direction", "center_point", "open_loop", "preafford")
 
 
@@ -356,15 +357,17 @@ class PreAffordPolicy:
         """(K,) point indices, (K, m, 3) world Euler angles -> (K, m) observed points in
         the swept gripper volume of each grasp (see PolicyConfig.collision_check)."""
         k, m = euler.shape[:2]
-        rot = Rotation.from_euler("xyz", euler.reshape(-1, 3)).as_matrix()
-        origins = np.repeat(obs.points[idx].astype(np.float64), m, axis=0)
-        # Only points near the contacts can be hit (the palm is 0.2 m wide).
-        near = np.linalg.norm(obs.points[:, None] - obs.points[idx][None], axis=-1).min(1)
-        pts = obs.points[near < COLLISION_CHECK_RADIUS]
-        hits = swept_hits(
-            DEFAULT_SIM.gripper, pts, rot, origins, DEFAULT_SIM.grasp.pregrasp_distance
-        )
-        return hits.reshape(k, m)
+        rot = Rotation.from_euler("xyz", euler.reshape(-1, 3)).as_matrix().reshape(k, m, 3, 3)
+        pts = obs.points.astype(np.float64)
+        hits = np.zeros((k, m), np.int64)
+        for j, i in enumerate(idx):
+            # Only points within the gripper's reach of this contact can be hit.
+            near = pts[np.linalg.norm(pts - pts[i], axis=1) < COLLISION_CHECK_RADIUS]
+            origins = np.repeat(pts[i][None], m, axis=0)
+            hits[j] = swept_hits(
+                DEFAULT_SIM.gripper, near, rot[j], origins, DEFAULT_SIM.grasp.pregrasp_distance
+            )
+        return hits
 
     def push_proposals_at(
         self, obs: Observation, point_indices, m: int | None = None

@@ -48,7 +48,7 @@ def test_hard_category_flat_in_the_open_is_ungraspable(open_table, category):
 @pytest.mark.parametrize("category", EASY)
 def test_easy_category_is_graspable_directly(open_table, category):
     graspable = sum(
-        best_of_sampled(open_table, make_object(category, shape), shape, 20)[0] > 0
+        best_of_sampled(open_table, make_object(category, shape), shape, GRASPS_PER_SHAPE)[0] > 0
         for shape in SHAPES
     )
     assert graspable >= 0.8 * len(SHAPES)
