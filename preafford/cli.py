@@ -126,22 +126,22 @@ def _train_config(
     device: str,
     backbone: str,
 ):
-    from preafford.learning.networks import ModuleConfig
+    """The pipeline presets' module layout: the CPU heads with the small backbone, the
+    paper's heads with the paper backbone."""
+    from dataclasses import replace
+
+    from preafford.learning.pipeline import PAPER_HEADS, train_config
     from preafford.learning.pointnet2 import PointNet2Config
-    from preafford.learning.train import TrainConfig
 
     if backbone not in ("small", "paper"):
         raise ValueError(f"--backbone must be small or paper, got {backbone!r}")
-    bb = PointNet2Config.small() if backbone == "small" else PointNet2Config.paper()
-    return TrainConfig(
-        module=ModuleConfig(action=action, backbone=bb),
-        critic_steps=steps,
-        affordance_steps=affordance_steps,
-        batch_size=batch,
-        lr=lr,
-        seed=seed,
-        device=device,
-    )
+    if backbone == "small":
+        cfg = train_config(action, steps, affordance_steps, PointNet2Config.small(), batch)
+    else:
+        cfg = train_config(
+            action, steps, affordance_steps, PointNet2Config.paper(), batch, *PAPER_HEADS
+        )
+    return replace(cfg, lr=lr, seed=seed, device=device)
 
 
 #: Options shared by both training commands.

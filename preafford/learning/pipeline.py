@@ -57,7 +57,7 @@ CPU_FRAME = "canonical"
 PAPER_HEADS = (1, 128, "world")
 
 
-def _train(
+def train_config(
     action: str,
     critic: int,
     affordance: int,
@@ -67,6 +67,7 @@ def _train(
     hidden: int = CPU_HIDDEN,
     frame: str = CPU_FRAME,
 ) -> TrainConfig:
+    """One module's TrainConfig with the given heads (the CPU presets' by default)."""
     return TrainConfig(
         module=ModuleConfig(
             action=action,
@@ -86,23 +87,23 @@ PRESETS: dict[str, PipelineConfig] = {
         name="small",
         grasp_trials=2000,
         pregrasp_trials=2000,
-        grasp_train=_train("grasp", 1500, 200, PointNet2Config.small()),
-        pregrasp_train=_train("push", 800, 200, PointNet2Config.small()),
+        grasp_train=train_config("grasp", 1500, 200, PointNet2Config.small()),
+        pregrasp_train=train_config("push", 800, 200, PointNet2Config.small()),
     ),
     "default": PipelineConfig(
         name="default",
         grasp_trials=4000,
         pregrasp_trials=4000,
-        grasp_train=_train("grasp", 4000, 400, PointNet2Config.small()),
-        pregrasp_train=_train("push", 1600, 400, PointNet2Config.small()),
+        grasp_train=train_config("grasp", 4000, 400, PointNet2Config.small()),
+        pregrasp_train=train_config("push", 1600, 400, PointNet2Config.small()),
     ),
     "paper": PipelineConfig(
         name="paper",
         grasp_trials=5000,  # x 8 grasps per state: the paper's 40,000 grasp interactions
         pregrasp_trials=40000,
         n_points=8192,
-        grasp_train=_train("grasp", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
-        pregrasp_train=_train("push", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
+        grasp_train=train_config("grasp", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
+        pregrasp_train=train_config("push", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
         relay=GraspabilityConfig(top_points=20, proposals=20),
     ),
 }

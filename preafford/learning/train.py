@@ -206,6 +206,13 @@ class ExampleSet:
         return (xyz.to(device), input_features(nrm, obj).to(device), h, obj.to(device))
 
 
+def _turn_rows(space_name: str, actions: Tensor, angle: np.ndarray) -> Tensor:
+    """(B, K, D) interface actions turned by the per-observation ``angle`` (B,)."""
+    turn = torch.from_numpy(np.repeat(angle, actions.shape[1])).float().to(actions.device)
+    flat = actions.reshape(-1, actions.shape[-1])
+    return rotate_actions(space_name, flat, turn).reshape(actions.shape)
+
+
 def is_validation(shape: int) -> bool:
     return shape % VAL_MODULO == VAL_REMAINDER
 
@@ -453,11 +460,7 @@ def train_module(
         xyz, feats, h, obj = data.batch(idx, dev, angle)
         contact, act, label, ok, valid = (torch.from_numpy(a).to(dev) for a in _rows(train_ex, idx))
         if angle is not None:
-            k = act.shape[1]
-            turn = torch.from_numpy(np.repeat(angle, k)).float().to(dev)
-            act = rotate_actions(space_name, act.reshape(-1, act.shape[-1]), turn).reshape(
-                act.shape
-            )
+            act = _turn_rows(space_name, act, angle)
         return xyz, feats, h, obj, contact, act, label, ok & valid, valid
 
     if run.state["stage"] == "critic":
@@ -572,10 +575,7 @@ def validate_module(
         xyz, feats, h, obj = val.batch(idx, dev, angle)
         contact, act, label, ok, valid = (torch.from_numpy(a).to(dev) for a in _rows(val_ex, idx))
         if angle is not None:
-            turn = torch.from_numpy(np.repeat(angle, act.shape[1])).float().to(dev)
-            act = rotate_actions(space.name, act.reshape(-1, act.shape[-1]), turn).reshape(
-                act.shape
-            )
+            act = _turn_rows(space.name, act, angle)
         f = module.features(xyz, feats, h)
         rows = torch.arange(len(idx), device=dev)
         f_c, p_c = f[rows[:, None], contact][valid], xyz[rows[:, None], contact][valid]

@@ -94,6 +94,21 @@ class Flags:
     blew_up: bool = False  # non-finite or absurd velocities: the result is meaningless
     max_env_force: float = 0.0  # largest gripper-environment force seen (N)
 
+    @property
+    def safe(self) -> bool:
+        """Nothing fell, collided, started in collision or blew up."""
+        return not (
+            self.fell_off or self.gripper_collision or self.start_in_collision or self.blew_up
+        )
+
+
+def _outcome_dict(outcome, **extra) -> dict:
+    """A primitive outcome as plain data, its states as dicts."""
+    d = asdict(outcome)
+    d["state_before"] = outcome.state_before.to_dict()
+    d["state_after"] = outcome.state_after.to_dict()
+    return {**d, **extra}
+
 
 @dataclass
 class PushOutcome:
@@ -111,15 +126,10 @@ class PushOutcome:
 
     @property
     def safe(self) -> bool:
-        f = self.flags
-        return not (f.fell_off or f.gripper_collision or f.start_in_collision or f.blew_up)
+        return self.flags.safe
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["state_before"] = self.state_before.to_dict()
-        d["state_after"] = self.state_after.to_dict()
-        d["safe"] = self.safe
-        return d
+        return _outcome_dict(self, safe=self.safe)
 
 
 @dataclass
@@ -137,10 +147,7 @@ class GraspOutcome:
     reason: str = ""  # why it failed, in words
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["state_before"] = self.state_before.to_dict()
-        d["state_after"] = self.state_after.to_dict()
-        return d
+        return _outcome_dict(self)
 
 
 @dataclass
@@ -163,15 +170,10 @@ class PivotOutcome:
 
     @property
     def safe(self) -> bool:
-        f = self.flags
-        return not (f.fell_off or f.gripper_collision or f.start_in_collision or f.blew_up)
+        return self.flags.safe
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["state_before"] = self.state_before.to_dict()
-        d["state_after"] = self.state_after.to_dict()
-        d["safe"] = self.safe
-        return d
+        return _outcome_dict(self, safe=self.safe)
 
 
 # ---------------------------------------------------------------------------- helpers
