@@ -76,6 +76,13 @@ def collect(
     points: Annotated[int, typer.Option(help="Points stored per observation.")] = 2048,
     backend: Annotated[str, typer.Option(help="local (process pool) or ray.")] = "local",
     address: Annotated[str, typer.Option(help="Ray cluster address (with --backend ray).")] = "",
+    proposal_model: Annotated[
+        str,
+        typer.Option(help="Grasp trials: a grasp module whose best proposals are executed."),
+    ] = "",
+    proposal_grasps: Annotated[
+        int, typer.Option(help="Grasps per state from --proposal-model's proposals.")
+    ] = 4,
 ) -> None:
     """Collect grasp or pre-grasp trials into sharded, resumable storage."""
     from preafford.learning.collect import CollectConfig
@@ -87,6 +94,8 @@ def collect(
     if categories:
         kw["categories"] = tuple(c.strip() for c in categories.split(",") if c.strip())
     try:
+        if proposal_model:
+            kw.update(proposal_model=proposal_model, proposal_grasps=proposal_grasps)
         cfg = CollectConfig(kind=kind, seed=seed, n_points=points, **kw)
         report = run(
             cfg, out, trials, start=start, workers=workers, backend=backend, address=address or None
@@ -175,17 +184,17 @@ def train_grasp_cmd(
     seed: _Seed = 0,
     device: _Device = "cpu",
     backbone: _Backbone = "small",
+    init: Annotated[
+        str, typer.Option(help="Fine-tune: start from this grasp module's weights.")
+    ] = "",
 ) -> None:
     """Train the grasp module (C2 and P2, then A2) on grasp trials."""
+    from dataclasses import replace
+
     from preafford.learning.train import train_grasp
 
-    _report_training(
-        lambda: train_grasp(
-            data,
-            out,
-            _train_config("grasp", steps, affordance_steps, batch, lr, seed, device, backbone),
-        )
-    )
+    cfg = _train_config("grasp", steps, affordance_steps, batch, lr, seed, device, backbone)
+    _report_training(lambda: train_grasp(data, out, replace(cfg, init=init)))
 
 
 @train_app.command("pregrasp")

@@ -184,7 +184,7 @@ class _Encoded:
     xyz: torch.Tensor  # (1, N, 3) network frame
     obj: torch.Tensor  # (1, N) bool
     hierarchy: Hierarchy
-    f_pre: torch.Tensor  # (1, N, F)
+    f_pre: torch.Tensor | None  # (1, N, F); None for a grasp-only policy
     f_grasp: torch.Tensor
     #: The turn (rad) about the vertical from the world-aligned into the network frame.
     turn: float = 0.0
@@ -197,20 +197,25 @@ class PreAffordPolicy:
 
     def __init__(
         self,
-        pregrasp: Module,
+        pregrasp: Module | None,
         grasp_module: Module,
         config: PolicyConfig | None = None,
         meta: dict | None = None,
     ) -> None:
-        if pregrasp.config.action != "push" or grasp_module.config.action != "grasp":
+        """``pregrasp`` None gives a grasp-only policy (grasp proposals and c2_hat, as the
+        on-policy grasp collection uses before a pre-grasp module exists); its A1 map is
+        zero and asking it for pushes raises."""
+        if grasp_module.config.action != "grasp" or (
+            pregrasp is not None and pregrasp.config.action != "push"
+        ):
             raise ValueError("PreAffordPolicy needs a push (pre-grasp) and a grasp module")
-        if pregrasp.config.backbone != grasp_module.config.backbone:
+        if pregrasp is not None and pregrasp.config.backbone != grasp_module.config.backbone:
             raise ValueError("both modules must share one backbone layout (one hierarchy)")
-        if pregrasp.config.frame != grasp_module.config.frame:
+        if pregrasp is not None and pregrasp.config.frame != grasp_module.config.frame:
             raise ValueError("both modules must see the same network frame (world or canonical)")
         self.config = config or PolicyConfig()
         self.device = torch.device(self.config.device)
-        self.pregrasp = pregrasp.to(self.device).eval()
+        self.pregrasp = None if pregrasp is None else pregrasp.to(self.device).eval()
         self.grasp_module = grasp_module.to(self.device).eval()
         self.meta = meta or {}
         self._cache: _Encoded | None = None
@@ -242,6 +247,8 @@ class PreAffordPolicy:
     def save(self, path: str | Path, meta: dict | None = None) -> Path:
         root = Path(path)
         root.mkdir(parents=True, exist_ok=True)
+        if self.pregrasp is None:
+            raise ValueError("a grasp-only policy cannot be saved as a policy directory")
         save_module(root / "pregrasp", self.pregrasp)
         save_module(root / "grasp", self.grasp_module)
         record = {
@@ -282,7 +289,7 @@ class PreAffordPolicy:
             xyz,
             obj,
             h,
-            self.pregrasp.features(xyz, feats, h),
+            None if self.pregrasp is None else self.pregrasp.features(xyz, feats, h),
             self.grasp_module.features(xyz, feats, h),
             turn,
         )
@@ -299,8 +306,12 @@ class PreAffordPolicy:
     @torch.no_grad()
     def affordance_maps(self, obs: Observation) -> AffordanceMaps:
         enc = self.encode(obs)
-        a1 = self.pregrasp.affordance(enc.f_pre, enc.xyz)[0]
         a2 = self.grasp_module.affordance(enc.f_grasp, enc.xyz)[0]
+        a1 = (
+            torch.zeros_like(a2)
+            if self.pregrasp is None
+            else self.pregrasp.affordance(enc.f_pre, enc.xyz)[0]
+        )
         mask = enc.obj[0]
         zero = torch.zeros_like(a1)
         return AffordanceMaps(
@@ -373,6 +384,8 @@ class PreAffordPolicy:
         self, obs: Observation, point_indices, m: int | None = None
     ) -> list[ScoredPush]:
         """m1 proposals of P1 at each given point, scored by C1, best first."""
+        if self.pregrasp is None:
+            raise ValueError("this policy has no pre-grasp module: it cannot propose pushes")
         return self._proposals_at(
             obs,
             point_indices,

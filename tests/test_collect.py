@@ -155,6 +155,28 @@ def test_a_changed_config_refuses_to_mix(tmp_path):
         )
 
 
+def test_a_dataset_from_before_a_new_field_resumes_at_its_default(tmp_path):
+    """A stored config without a field added later (here the on-policy model) counts as
+    having the default; any other value of it still refuses to mix."""
+    cfg = CollectConfig(kind="grasp", **SMALL)
+    collect(cfg, tmp_path / "d", 1, workers=1, progress=False)
+    manifest = tmp_path / "d" / "dataset.json"
+    record = json.loads(manifest.read_text())
+    for key in collect_mod.ADDED_DEFAULTS:
+        del record["config"][key]
+    manifest.write_text(json.dumps(record))
+    report = collect(cfg, tmp_path / "d", 2, workers=1, progress=False)
+    assert (report.already_done, report.collected) == (1, 1)
+    with pytest.raises(DatasetError, match="different configuration"):
+        collect(
+            CollectConfig(kind="grasp", proposal_grasps=2, **SMALL),
+            tmp_path / "d",
+            2,
+            workers=1,
+            progress=False,
+        )
+
+
 def test_merge_across_machines_and_stats_cli(tmp_path):
     cfg = CollectConfig(kind="pregrasp", **SMALL)
     collect(cfg, tmp_path / "a", 4, start=0, workers=1, progress=False)

@@ -270,3 +270,113 @@ def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
     assert sum(h > 0 for h in hits) > len(hits) // 2
     for g, h in zip(on, hits, strict=True):
         assert g.score == (0.0 if h > 0 else pytest.approx(raw[(g.point_index, g.euler)]))
+
+
+def test_on_policy_grasp_trials_execute_the_modules_best_proposals(
+    grasp_run, tmp_path, monkeypatch
+):
+    from preafford.learning import collect as collect_mod
+    from preafford.learning.collect import cached_object, cached_scene
+    from preafford.learning.dataset import TrialStore, stats
+    from preafford.sim import Grasp, ObjectState, grasp
+
+    out, _ = grasp_run
+    seen = []
+    real = collect_mod.proposal_grasps
+
+    def spy(model, obs, k):
+        seen.append(real(model, obs, k))
+        return seen[-1]
+
+    monkeypatch.setattr(collect_mod, "proposal_grasps", spy)
+    cfg = CollectConfig(kind="grasp", proposal_model=str(out / "module"), proposal_grasps=3, **DATA)
+    collect(cfg, tmp_path / "on", 4, start=24, workers=1, progress=False)
+    store = TrialStore(tmp_path / "on")
+    assert len(store) == 4 and len(seen) == 4
+    by_index = sorted(store.meta, key=lambda m: m["index"])
+    for m, proposed in zip(by_index, seen, strict=True):
+        samplers = [g["sampler"] for g in m["grasps"]]
+        assert samplers[:3] == ["proposal"] * 3 and "proposal" not in samplers[3:]
+        assert len(m["grasps"]) == cfg.grasps_per_state
+        # The module's best proposals at distinct points, best first, as stored.
+        assert [g["contact_index"] for g in m["grasps"][:3]] == [i for i, _, _ in proposed]
+        assert [tuple(g["euler"]) for g in m["grasps"][:3]] == [g.euler for _, g, _ in proposed]
+        scores = [g["score"] for g in m["grasps"][:3]]
+        assert scores == sorted(scores, reverse=True) and all(0 <= s <= 1 for s in scores)
+        assert len({g["contact_index"] for g in m["grasps"][:3]}) == 3
+    # The labels are the simulator's outcomes of exactly those grasps.
+    m = store.meta[0]
+    a = store.arrays(0, ["state"])
+    state = ObjectState(tuple(a["state"][:3]), tuple(a["state"][3:]))
+    scene = cached_scene(m["scene"], m["scene_seed"])
+    obj = cached_object(m["category"], m["shape"])
+    g0 = m["grasps"][0]
+    assert (
+        grasp(scene, obj, state, Grasp(tuple(g0["contact"]), tuple(g0["euler"]))).success
+        == (g0["success"])
+    )
+    assert stats([tmp_path / "on"])["by_sampler"]["proposal"]["actions"] == 12
+    # A fine-tune starts from the given module's weights.
+    init = str(out / "module")
+    ft = train_grasp(
+        [tmp_path / "on"], tmp_path / "ft", replace_steps(tiny("grasp", init=init)), False
+    )
+    assert ft["config"]["init"] == init
+    with pytest.raises(ValueError, match="names no module|No such|not found|proposal model"):
+        collect(
+            CollectConfig(kind="grasp", proposal_model=str(tmp_path / "none"), **DATA),
+            tmp_path / "bad",
+            1,
+            workers=1,
+            progress=False,
+        )
+    with pytest.raises(ValueError, match="proposal_grasps"):
+        CollectConfig(kind="grasp", proposal_model=init, proposal_grasps=9)
+    with pytest.raises(ValueError, match="grasp trials only"):
+        CollectConfig(kind="pregrasp", proposal_model=init)
+
+
+def replace_steps(cfg: TrainConfig) -> TrainConfig:
+    from dataclasses import replace
+
+    return replace(cfg, critic_steps=0, proposal_steps=0, affordance_steps=0)
+
+
+def test_a_fine_tune_keeps_the_initial_weights_and_refuses_another_layout(grasp_run, tmp_path):
+    from preafford.learning.checkpoint import load_module
+
+    out, _ = grasp_run
+    start = load_module(out / "module", action="grasp")
+    cfg = replace_steps(tiny("grasp", init=str(out / "module")))
+    data = [p for p in json.loads((out / "metrics.json").read_text())["data"]]
+    train_grasp(data, tmp_path / "ft", cfg, progress=False)
+    after = load_module(tmp_path / "ft" / "module", action="grasp")
+    for k, v in start.state_dict().items():
+        assert torch.equal(v, after.state_dict()[k]), k
+    other = TrainConfig(
+        module=ModuleConfig(action="grasp", backbone=TINY, hidden=32),
+        critic_steps=0,
+        affordance_steps=0,
+        init=str(out / "module"),
+    )
+    with pytest.raises(ValueError, match="start from a module of this layout"):
+        train_grasp(data, tmp_path / "ft2", other, progress=False)
+
+
+def test_a_grasp_only_policy_scores_grasps_and_refuses_pushes(grasp_run):
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.checkpoint import load_module
+    from preafford.policy import PolicyConfig
+    from preafford.sim import place
+
+    out, _ = grasp_run
+    policy = PreAffordPolicy(
+        None, load_module(out / "module", action="grasp"), PolicyConfig(n_points=512)
+    )
+    scene, obj = make_scene("edge", 1), make_object("tablet", 1)
+    obs = policy.observe(scene, obj, place(scene, obj, seed=1), seed=3)
+    maps = policy.affordance_maps(obs)
+    assert np.all(maps.pregrasp == 0) and maps.grasp[obs.is_object].max() > 0
+    assert 0.0 <= policy.graspability(obs) <= 1.0
+    with pytest.raises(ValueError, match="no pre-grasp module"):
+        policy.push_proposals_at(obs, [int(np.flatnonzero(obs.is_object)[0])])

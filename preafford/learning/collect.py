@@ -100,6 +100,15 @@ class CollectConfig:
     #: which grasps of one pose work and which do not, at a fraction of the cost of as
     #: many new states (placing, pushing and observing dominate a one-grasp trial).
     grasps_per_state: int = 8
+    #: Grasp trials, on-policy data: a trained grasp module (its directory, e.g.
+    #: ``RUN/grasp/module``) whose best proposals (the necessity check's, after the
+    #: collision check; the best at each of its top points) are executed as
+    #: ``proposal_grasps`` of each state's grasps; the rest come from the mixture above.
+    #: A critic trained on random grasps alone over-scores grasps it never saw, and the
+    #: policy executes exactly its highest-scored ones: labelling those teaches it where it
+    #: is wrong. Empty: no model, the mixture only.
+    proposal_model: str = ""
+    proposal_grasps: int = 4
     #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
     feature_share: float = 0.3
     #: Pre-grasp placement: distance range (m) of the object from the feature.
@@ -155,9 +164,18 @@ class CollectConfig:
             "n_points",
             "shard_size",
             "grasps_per_state",
+            "proposal_grasps",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"CollectConfig.{name} must be >= 1")
+        if self.proposal_model:
+            if self.kind != "grasp":
+                raise ValueError("CollectConfig.proposal_model is for grasp trials only")
+            if self.proposal_grasps > self.grasps_per_state:
+                raise ValueError(
+                    f"CollectConfig.proposal_grasps ({self.proposal_grasps}) must be <= "
+                    f"grasps_per_state ({self.grasps_per_state})"
+                )
         lo, hi = self.feature_distance
         if not 0.0 <= lo <= hi:
             raise ValueError("CollectConfig.feature_distance must satisfy 0 <= lo <= hi")
@@ -172,6 +190,11 @@ class CollectConfig:
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)
+
+
+#: CollectConfig fields added after datasets were first written, with their defaults: a
+#: dataset whose stored config lacks them resumes as if they were at these values.
+ADDED_DEFAULTS = {"proposal_model": "", "proposal_grasps": 4}
 
 
 @lru_cache(maxsize=512)
@@ -308,6 +331,35 @@ def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int,
     return idx, Grasp(tuple(map(float, obs.points[idx])), euler_of(rot))
 
 
+@lru_cache(maxsize=2)
+def _proposal_policy(path: str):
+    """A grasp-only policy on the module at ``path``, loaded once per process."""
+    import multiprocessing
+
+    import torch
+
+    from preafford.learning.checkpoint import load_module
+    from preafford.policy import PreAffordPolicy
+
+    if multiprocessing.current_process().name != "MainProcess":
+        torch.set_num_threads(1)  # one pool worker per core
+    return PreAffordPolicy(None, load_module(Path(path), action="grasp"))
+
+
+def proposal_grasps(model: str, obs: Observation, k: int) -> list[tuple[int, Grasp, float]]:
+    """The ``k`` best grasps of the module at ``model`` on ``obs``, at distinct points:
+    (point index, grasp, C2 score after the collision check), best first."""
+    out: list[tuple[int, Grasp, float]] = []
+    seen: set[int] = set()
+    for g in _proposal_policy(str(model)).grasp_proposals(obs):
+        if g.point_index not in seen:
+            seen.add(g.point_index)
+            out.append((g.point_index, g.action, g.score))
+            if len(out) == k:
+                break
+    return out
+
+
 def sample_training_grasps(
     scene: SceneSpec,
     obj: ObjectSpec,
@@ -357,14 +409,25 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
         if out.safe:
             state, pushed = pushed_state, True
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
+    drawn: list[tuple[str, int, Grasp, float | None]] = []
+    if cfg.proposal_model:
+        drawn += [
+            ("proposal", idx, g, score)
+            for idx, g, score in proposal_grasps(cfg.proposal_model, obs, cfg.proposal_grasps)
+        ]
+    drawn += [
+        (sampler, idx, g, None)
+        for sampler, idx, g in sample_training_grasps(
+            scene, obj, state, obs, rng, cfg, cfg.grasps_per_state - len(drawn)
+        )
+    ]
     grasps = []
-    for sampler, idx, action in sample_training_grasps(
-        scene, obj, state, obs, rng, cfg, cfg.grasps_per_state
-    ):
+    for sampler, idx, action, score in drawn:
         out = grasp(scene, obj, state, action)
         grasps.append(
             {
                 "sampler": sampler,
+                "score": score,
                 "contact_index": idx,
                 "contact": list(action.contact),
                 "euler": list(action.euler),
@@ -615,9 +678,16 @@ def collect(
 
     if trials < 1 or start < 0:
         raise ValueError("--trials must be >= 1 and --start >= 0")
+    if cfg.proposal_model:
+        from preafford.learning.checkpoint import load_module
+
+        try:  # fail here, not in every trial
+            load_module(cfg.proposal_model, action="grasp")
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"proposal model {cfg.proposal_model!r}: {exc}") from exc
     workers = workers or os.cpu_count() or 1
     out = Path(out)
-    init_dataset(out, cfg.kind, cfg.to_dict())
+    init_dataset(out, cfg.kind, cfg.to_dict(), ADDED_DEFAULTS)
     wanted = list(range(start, start + trials))
     todo = missing_indices(out, wanted)
     # Shards are aligned to multiples of shard_size so reruns fill the same slots.

@@ -65,15 +65,21 @@ def _parse(path: Path) -> ShardInfo | None:
         return None
 
 
-def init_dataset(root: Path, kind: str, config: dict) -> None:
-    """Create ``root`` for a collection, or check an existing one was made the same way."""
+def init_dataset(root: Path, kind: str, config: dict, defaults: dict | None = None) -> None:
+    """Create ``root`` for a collection, or check an existing one was made the same way.
+
+    ``defaults``: values of config fields added after a dataset may have been written; a
+    stored config without such a field counts as having its default (so a dataset from
+    before the field existed resumes when the field is left at its default)."""
     root.mkdir(parents=True, exist_ok=True)
     manifest = root / MANIFEST
     config = json.loads(json.dumps(config))  # tuples -> lists, as read back from disk
     record = {"format": FORMAT_VERSION, "kind": kind, "config": config}
     if manifest.exists():
         old = read_manifest(root)
-        if old["kind"] != kind or old["config"] != config:
+        added = json.loads(json.dumps(defaults or {}))
+        stored = {**{k: v for k, v in added.items() if k in config}, **old["config"]}
+        if old["kind"] != kind or stored != config:
             raise DatasetError(
                 f"{root} holds a {old['kind']} dataset collected with a different configuration; "
                 "use a new --out directory (or the same options as before to resume)"
@@ -254,6 +260,7 @@ def stats(roots: list[Path]) -> dict:
         "errors": {},
         "by_category": {},
         "by_scene": {},
+        "by_sampler": {},
     }
     outcome_key = "success" if store.kind == "grasp" else "safe"
     for m in store.all_meta():
@@ -272,6 +279,11 @@ def stats(roots: list[Path]) -> dict:
             row["trials"] += 1
             row["actions"] += len(tried)
             row[outcome_key] += hits
+        for g in tried if store.kind == "grasp" else ():
+            # Which sampler drew each grasp (axis, vertical, hemisphere, proposal: on-policy).
+            row = out["by_sampler"].setdefault(g.get("sampler", "?"), {"actions": 0, "success": 0})
+            row["actions"] += 1
+            row["success"] += bool(g.get("success"))
     actions = sum(r["actions"] for r in out["by_category"].values())
     total = sum(r[outcome_key] for r in out["by_category"].values())
     out["actions"] = actions

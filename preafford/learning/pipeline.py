@@ -1,6 +1,8 @@
 """One command from nothing to a policy: collect grasp trials, train the grasp module,
-collect pre-grasp trials, label them with it (relay), train the pre-grasp module, and
-assemble the policy directory that :meth:`PreAffordPolicy.load` reads.
+collect on-policy grasp trials with it and fine-tune it on both (an addition to the paper,
+see ``CollectConfig.proposal_model``), collect pre-grasp trials, label them with it
+(relay), train the pre-grasp module, and assemble the policy directory that
+:meth:`PreAffordPolicy.load` reads.
 
 Every stage is resumable: collection continues where its shards stop, training from
 its last checkpoint, and a finished stage is skipped. Presets:
@@ -36,16 +38,40 @@ class PipelineConfig:
     pregrasp_trials: int
     grasp_train: TrainConfig
     pregrasp_train: TrainConfig
+    #: On-policy grasp trials (states drawn as the first grasp trials, of which
+    #: CollectConfig.proposal_grasps grasps are the first grasp module's best proposals),
+    #: then a fine-tune of that module on both datasets; 0 skips both (the paper's recipe).
+    onpolicy_trials: int = 0
+    #: Steps of the fine-tune: critic + proposal, proposal refinement, affordance.
+    onpolicy_steps: tuple[int, int, int] = (1500, 300, 400)
+    #: Learning rate of the fine-tune.
+    onpolicy_lr: float = 5e-4
     #: Points stored per observation (training resolution).
     n_points: int = 2048
     relay: GraspabilityConfig = field(default_factory=GraspabilityConfig)
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.onpolicy_trials < 0 or min(self.onpolicy_steps) < 0:
+            raise ValueError("PipelineConfig.onpolicy_trials and onpolicy_steps must be >= 0")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["grasp_train"] = self.grasp_train.to_dict()
         d["pregrasp_train"] = self.pregrasp_train.to_dict()
         return d
+
+    def onpolicy_train(self, init: Path) -> TrainConfig:
+        """The fine-tune's TrainConfig: the grasp module's, started from ``init``."""
+        critic, proposal, affordance = self.onpolicy_steps
+        return replace(
+            self.grasp_train,
+            init=str(init),
+            critic_steps=critic,
+            proposal_steps=proposal,
+            affordance_steps=affordance,
+            lr=self.onpolicy_lr,
+        )
 
 
 #: Module layout of the CPU presets (see README "Deviations"): the small backbone, a
@@ -89,6 +115,8 @@ PRESETS: dict[str, PipelineConfig] = {
         pregrasp_trials=2000,
         grasp_train=train_config("grasp", 1500, 200, PointNet2Config.small()),
         pregrasp_train=train_config("push", 800, 200, PointNet2Config.small()),
+        onpolicy_trials=800,
+        onpolicy_steps=(600, 150, 200),
     ),
     "default": PipelineConfig(
         name="default",
@@ -96,6 +124,8 @@ PRESETS: dict[str, PipelineConfig] = {
         pregrasp_trials=4000,
         grasp_train=train_config("grasp", 4000, 400, PointNet2Config.small()),
         pregrasp_train=train_config("push", 1600, 400, PointNet2Config.small()),
+        onpolicy_trials=2000,
+        onpolicy_steps=(1500, 300, 400),
     ),
     "paper": PipelineConfig(
         name="paper",
@@ -150,6 +180,30 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         "train_grasp",
         lambda: train_grasp([out / "data" / "grasp"], out / "grasp", cfg.grasp_train, progress),
     )
+    grasp_run = out / "grasp"
+    if cfg.onpolicy_trials:
+        ocfg = replace(gcfg, proposal_model=str(out / "grasp" / "module"))
+        stage(
+            "collect_grasp_onpolicy",
+            lambda: collect(
+                ocfg,
+                out / "data" / "grasp_onpolicy",
+                cfg.onpolicy_trials,
+                start=cfg.grasp_trials,  # new states, not the first dataset's again
+                workers=workers,
+                progress=progress,
+            ),
+        )
+        grasp_run = out / "grasp_onpolicy"
+        grasp_summary = stage(
+            "train_grasp_onpolicy",
+            lambda: train_grasp(
+                [out / "data" / "grasp", out / "data" / "grasp_onpolicy"],
+                grasp_run,
+                cfg.onpolicy_train(out / "grasp" / "module"),
+                progress,
+            ),
+        )
     stage(
         "collect_pregrasp",
         lambda: collect(
@@ -160,7 +214,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         "train_pregrasp",
         lambda: train_pregrasp(
             [out / "data" / "pregrasp"],
-            out / "grasp" / "module",
+            grasp_run / "module",
             out / "pregrasp",
             cfg.pregrasp_train,
             cfg.relay,
@@ -169,7 +223,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     )
     policy = PreAffordPolicy(
         load_module(out / "pregrasp" / "module", action="push"),
-        load_module(out / "grasp" / "module", action="grasp"),
+        load_module(grasp_run / "module", action="grasp"),
     )
     summary = {
         "config": cfg.to_dict(),
@@ -177,6 +231,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         "stage_seconds": timings,
         "data": {
             "grasp_trials": cfg.grasp_trials,
+            "onpolicy_grasp_trials": cfg.onpolicy_trials,
             "pregrasp_trials": cfg.pregrasp_trials,
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),

@@ -124,6 +124,10 @@ class TrainConfig:
     device: str = "cpu"
     #: Grasp module: the success share the critic's class weights aim at (paper: 0.25).
     target_success_share: float = 0.25
+    #: Start from this module checkpoint's weights (a fine-tune, e.g. on on-policy data)
+    #: instead of a fresh initialisation; its architecture must equal ``module``. Empty:
+    #: train from scratch.
+    init: str = ""
 
     def __post_init__(self) -> None:
         if isinstance(self.module, dict):
@@ -296,6 +300,14 @@ class _Run:
         torch.manual_seed(cfg.seed)
         self.module = Module(cfg.module).to(self.device)
         self.state = {"stage": "critic", "step": 0, "history": []}
+        if cfg.init and not (self.out / "train_state.json").exists():
+            start = load_module(cfg.init, action=cfg.module.action, device=self.device)
+            if start.config != cfg.module:
+                raise ValueError(
+                    f"TrainConfig.init {cfg.init} is a {start.config.to_dict()} module, not the "
+                    f"{cfg.module.to_dict()} this run trains; start from a module of this layout"
+                )
+            self.module.load_state_dict(start.state_dict())
         self._resume()
 
     @property

@@ -1,0 +1,78 @@
+"""The one-command pipeline at a tiny size: every stage, the on-policy fine-tune, resume."""
+
+import json
+
+from conftest import TINY_BACKBONE
+
+from preafford.learning.dataset import TrialStore
+from preafford.learning.networks import ModuleConfig
+from preafford.learning.pipeline import PRESETS, PipelineConfig
+from preafford.learning.train import TrainConfig
+from preafford.policy import PreAffordPolicy
+
+
+def _tiny(action: str) -> TrainConfig:
+    return TrainConfig(
+        module=ModuleConfig(action=action, backbone=TINY_BACKBONE),
+        critic_steps=3,
+        proposal_steps=2,
+        affordance_steps=2,
+        batch_size=2,
+        validate_every=3,
+    )
+
+
+def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
+    cfg = PipelineConfig(
+        name="tiny",
+        grasp_trials=6,
+        pregrasp_trials=4,
+        grasp_train=_tiny("grasp"),
+        pregrasp_train=_tiny("push"),
+        onpolicy_trials=3,
+        onpolicy_steps=(2, 1, 1),
+        n_points=256,
+    )
+    summary = _run(cfg, tmp_path)
+    out = tmp_path / "run"
+    on = TrialStore(out / "data" / "grasp_onpolicy")
+    # New states (indices after the first dataset's), each with the module's proposals.
+    assert sorted(m["index"] for m in on.meta) == [6, 7, 8]
+    assert all(m["grasps"][0]["sampler"] == "proposal" for m in on.meta if m["valid"])
+    ft = json.loads((out / "grasp_onpolicy" / "metrics.json").read_text())
+    assert ft["config"]["init"] == str(out / "grasp" / "module")
+    assert ft["trials"] == 9 and ft["config"]["critic_steps"] == 2
+    # The relay and the policy use the fine-tuned grasp module.
+    pre = json.loads((out / "pregrasp" / "metrics.json").read_text())
+    assert pre["grasp_model"] == str(out / "grasp_onpolicy" / "module")
+    policy = PreAffordPolicy.load(out / "policy")
+    assert policy.meta["data"]["onpolicy_grasp_trials"] == 3
+    assert set(summary["stage_seconds"]) == {
+        "collect_grasp",
+        "train_grasp",
+        "collect_grasp_onpolicy",
+        "train_grasp_onpolicy",
+        "collect_pregrasp",
+        "train_pregrasp",
+    }
+    # A rerun finds every stage done: nothing is collected or trained again (only the
+    # policy directory is assembled anew).
+    written = {
+        p: p.stat().st_mtime_ns
+        for p in out.rglob("*")
+        if p.suffix in (".npy", ".safetensors") and "policy" not in p.parts
+    }
+    again = _run(cfg, tmp_path)
+    assert again["validation"] == summary["validation"]
+    assert {p: p.stat().st_mtime_ns for p in written} == written
+
+
+def test_presets_fine_tune_on_policy_except_the_papers_recipe():
+    assert PRESETS["small"].onpolicy_trials > 0 and PRESETS["default"].onpolicy_trials > 0
+    assert PRESETS["paper"].onpolicy_trials == 0
+
+
+def _run(cfg: PipelineConfig, tmp_path):
+    from preafford.learning.pipeline import run_pipeline
+
+    return run_pipeline(cfg, tmp_path / "run", workers=1, progress=False)
