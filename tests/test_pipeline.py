@@ -31,6 +31,7 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         pregrasp_train=_tiny("push"),
         onpolicy_trials=3,
         onpolicy_steps=(2, 1, 1),
+        onpolicy_rounds=2,
         n_points=256,
     )
     summary = _run(cfg, tmp_path)
@@ -42,16 +43,26 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     ft = json.loads((out / "grasp_onpolicy" / "metrics.json").read_text())
     assert ft["config"]["init"] == str(out / "grasp" / "module")
     assert ft["trials"] == 9 and ft["config"]["critic_steps"] == 2
-    # The relay and the policy use the fine-tuned grasp module.
+    # Round 2 collects with round 1's module and fine-tunes it on all three datasets.
+    on2 = TrialStore(out / "data" / "grasp_onpolicy2")
+    assert sorted(m["index"] for m in on2.meta) == [9, 10, 11]
+    assert on2.config["proposal_model"] == str(out / "grasp_onpolicy" / "module")
+    ft2 = json.loads((out / "grasp_onpolicy2" / "metrics.json").read_text())
+    assert ft2["config"]["init"] == str(out / "grasp_onpolicy" / "module")
+    assert ft2["trials"] == 12
+    # The relay and the policy use the last fine-tuned grasp module.
     pre = json.loads((out / "pregrasp" / "metrics.json").read_text())
-    assert pre["grasp_model"] == str(out / "grasp_onpolicy" / "module")
+    assert pre["grasp_model"] == str(out / "grasp_onpolicy2" / "module")
     policy = PreAffordPolicy.load(out / "policy")
     assert policy.meta["data"]["onpolicy_grasp_trials"] == 3
+    assert policy.meta["data"]["onpolicy_rounds"] == 2
     assert set(summary["stage_seconds"]) == {
         "collect_grasp",
         "train_grasp",
         "collect_grasp_onpolicy",
         "train_grasp_onpolicy",
+        "collect_grasp_onpolicy2",
+        "train_grasp_onpolicy2",
         "collect_pregrasp",
         "train_pregrasp",
     }

@@ -115,8 +115,9 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
     summary = train_pregrasp(
         [datasets / "pre"], out / "module", tmp_path / "pre", tiny("push"), progress=False
     )
-    labels = json.loads((tmp_path / "pre" / "relay_labels.json").read_text())
-    assert len(labels) == 12
+    stored = json.loads((tmp_path / "pre" / "relay_labels.json").read_text())
+    labels = stored["labels"]
+    assert len(labels) == 12 and len(stored["grasp_model_sha256"]) == 64
     for r in labels:
         assert 0.0 <= r["c2_before"] <= 1.0 and 0.0 <= r["c2_after"] <= 1.0
         assert r["reward"] == pytest.approx(r["penalty"] * (r["c2_after"] - r["c2_before"]))
@@ -127,6 +128,13 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
     rule = summary["push_success_rule"]
     assert rule.startswith("safe") == any(r["success"] for r in labels)
     assert (tmp_path / "pre" / "module" / "weights.safetensors").exists()
+    # Resuming with another grasp module would mix its judgement with the stored labels.
+    other = tmp_path / "other"
+    train_grasp([datasets / "grasp"], other, tiny("grasp", seed=5), progress=False)
+    with pytest.raises(ValueError, match="relay labels of another grasp module"):
+        train_pregrasp(
+            [datasets / "pre"], other / "module", tmp_path / "pre", tiny("push"), progress=False
+        )
 
 
 def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, grasp_run, tmp_path):
@@ -380,3 +388,19 @@ def test_a_grasp_only_policy_scores_grasps_and_refuses_pushes(grasp_run):
     assert 0.0 <= policy.graspability(obs) <= 1.0
     with pytest.raises(ValueError, match="no pre-grasp module"):
         policy.push_proposals_at(obs, [int(np.flatnonzero(obs.is_object)[0])])
+
+
+def test_value_critic_batches_draw_successes_at_the_target_share():
+    from preafford.learning.train import balanced_draw
+
+    has = np.zeros(1000, bool)
+    has[:50] = True  # 5 % successful pushes, as relay labels give
+    p = balanced_draw(has, 0.25, "value")
+    assert p.sum() == pytest.approx(1.0)
+    draws = np.random.default_rng(0).choice(1000, 20000, p=p)
+    assert has[draws].mean() == pytest.approx(0.25, abs=0.01)
+    assert len(np.unique(draws[~has[draws]])) > 900  # failures are all still drawn
+    # The grasp critic is balanced by its BCE class weight; enough successes: uniform.
+    assert balanced_draw(has, 0.25, "probability") is None
+    assert balanced_draw(np.arange(100) < 40, 0.25, "value") is None
+    assert balanced_draw(np.zeros(10, bool), 0.25, "value") is None

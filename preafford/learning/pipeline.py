@@ -42,7 +42,10 @@ class PipelineConfig:
     #: CollectConfig.proposal_grasps grasps are the first grasp module's best proposals),
     #: then a fine-tune of that module on both datasets; 0 skips both (the paper's recipe).
     onpolicy_trials: int = 0
-    #: Steps of the fine-tune: critic + proposal, proposal refinement, affordance.
+    #: Rounds of on-policy collection + fine-tune, each with the previous round's module
+    #: (DAgger-like: every round labels the grasps the current critic ranks highest).
+    onpolicy_rounds: int = 1
+    #: Steps of each fine-tune: critic + proposal, proposal refinement, affordance.
     onpolicy_steps: tuple[int, int, int] = (1500, 300, 400)
     #: Learning rate of the fine-tune.
     onpolicy_lr: float = 5e-4
@@ -54,6 +57,8 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.onpolicy_trials < 0 or min(self.onpolicy_steps) < 0:
             raise ValueError("PipelineConfig.onpolicy_trials and onpolicy_steps must be >= 0")
+        if self.onpolicy_rounds < 1:
+            raise ValueError("PipelineConfig.onpolicy_rounds must be >= 1 (0 trials skip them)")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -162,9 +167,9 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
 
-    def stage(name: str, fn):
+    def stage(name: str, fn, *args, **kwargs):
         t = time.perf_counter()
-        result = fn()
+        result = fn(*args, **kwargs)
         timings[name] = round(time.perf_counter() - t, 1)
         return result
 
@@ -181,28 +186,31 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         lambda: train_grasp([out / "data" / "grasp"], out / "grasp", cfg.grasp_train, progress),
     )
     grasp_run = out / "grasp"
-    if cfg.onpolicy_trials:
-        ocfg = replace(gcfg, proposal_model=str(out / "grasp" / "module"))
+    grasp_data = [out / "data" / "grasp"]
+    for r in range(1, cfg.onpolicy_rounds + 1 if cfg.onpolicy_trials else 1):
+        name = "grasp_onpolicy" if r == 1 else f"grasp_onpolicy{r}"
+        prev = grasp_run
+        ocfg = replace(gcfg, proposal_model=str(prev / "module"))
+        grasp_data.append(out / "data" / name)
         stage(
-            "collect_grasp_onpolicy",
-            lambda: collect(
-                ocfg,
-                out / "data" / "grasp_onpolicy",
-                cfg.onpolicy_trials,
-                start=cfg.grasp_trials,  # new states, not the first dataset's again
-                workers=workers,
-                progress=progress,
-            ),
+            f"collect_{name}",
+            collect,
+            ocfg,
+            out / "data" / name,
+            cfg.onpolicy_trials,
+            # new states, not an earlier dataset's again
+            start=cfg.grasp_trials + (r - 1) * cfg.onpolicy_trials,
+            workers=workers,
+            progress=progress,
         )
-        grasp_run = out / "grasp_onpolicy"
+        grasp_run = out / name
         grasp_summary = stage(
-            "train_grasp_onpolicy",
-            lambda: train_grasp(
-                [out / "data" / "grasp", out / "data" / "grasp_onpolicy"],
-                grasp_run,
-                cfg.onpolicy_train(out / "grasp" / "module"),
-                progress,
-            ),
+            f"train_{name}",
+            train_grasp,
+            list(grasp_data),
+            grasp_run,
+            cfg.onpolicy_train(prev / "module"),
+            progress,
         )
     stage(
         "collect_pregrasp",
@@ -232,6 +240,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         "data": {
             "grasp_trials": cfg.grasp_trials,
             "onpolicy_grasp_trials": cfg.onpolicy_trials,
+            "onpolicy_rounds": cfg.onpolicy_rounds if cfg.onpolicy_trials else 0,
             "pregrasp_trials": cfg.pregrasp_trials,
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),

@@ -36,6 +36,7 @@ optimiser state; rerunning the same command resumes from the last one.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -46,7 +47,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from preafford.learning.checkpoint import load_module, save_module
+from preafford.learning.checkpoint import checkpoint_paths, load_module, save_module
 from preafford.learning.dataset import TrialStore
 from preafford.learning.networks import (
     Module,
@@ -122,7 +123,9 @@ class TrainConfig:
     seed: int = 0
     #: "cpu" or "cuda" (the same code either way).
     device: str = "cpu"
-    #: Grasp module: the success share the critic's class weights aim at (paper: 0.25).
+    #: The success share training aims at (paper: 0.25, its datasets' 1:3): the grasp
+    #: critic's class weight; for the pre-grasp module, the share of batch observations
+    #: with a successful push (see ``balanced_draw``).
     target_success_share: float = 0.25
     #: Start from this module checkpoint's weights (a fine-tune, e.g. on on-policy data)
     #: instead of a fresh initialisation; its architecture must equal ``module``. Empty:
@@ -415,6 +418,22 @@ def _sample_affordance_points(obj: Tensor, gen: np.random.Generator) -> Tensor:
     return torch.from_numpy(np.stack(out)).long()
 
 
+def balanced_draw(has_success: np.ndarray, share: float, critic_output: str) -> np.ndarray | None:
+    """Per-observation draw probabilities that give a value (pre-grasp) critic's batches
+    ``share`` observations with a successful action; None: draw uniformly.
+
+    The paper's datasets hold successes and failures 1:3; relay labels give far fewer
+    successful pushes (~6 % here) and most rewards are ~0, so an L1 regression on them
+    learns the median, 0, for every push. The grasp critic (BCE) is balanced by its
+    class weight instead."""
+    n_ok = int(has_success.sum())
+    if critic_output != "value" or n_ok == 0 or n_ok == len(has_success):
+        return None
+    if n_ok / len(has_success) >= share:
+        return None
+    return np.where(has_success, share / n_ok, (1.0 - share) / (len(has_success) - n_ok))
+
+
 def train_module(
     examples: list[Example],
     cfg: TrainConfig,
@@ -452,13 +471,17 @@ def train_module(
         pos_weight = torch.tensor(float(w), device=dev)
     metrics: dict = {}
 
-    with_success = np.flatnonzero([e.successes.any() for e in train_ex])
+    has_success = np.array([e.successes.any() for e in train_ex])
+    with_success = np.flatnonzero(has_success)
+    draw = balanced_draw(has_success, cfg.target_success_share, space.critic_output)
 
     def batch(angle_on: bool, only_successes: bool = False):
         """B observations and their labelled actions: contact (B, K), act (B, K, D),
         label / ok / valid (B, K)."""
         if only_successes:
             idx = with_success[gen.integers(0, len(with_success), cfg.batch_size)]
+        elif draw is not None:
+            idx = gen.choice(len(data), cfg.batch_size, p=draw)
         else:
             idx = gen.integers(0, len(data), cfg.batch_size)
         if cfg.module.frame == "canonical":
@@ -784,12 +807,20 @@ def train_pregrasp(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     labels_file = out / "relay_labels.json"
+    weights = hashlib.sha256(checkpoint_paths(grasp_model)[0].read_bytes()).hexdigest()
     if labels_file.exists():
-        labels = json.loads(labels_file.read_text())
+        stored = json.loads(labels_file.read_text())
+        if isinstance(stored, dict) and stored.get("grasp_model_sha256") != weights:
+            # Resuming would train C1 on another grasp module's judgement.
+            raise ValueError(
+                f"{labels_file} holds relay labels of another grasp module than {grasp_model}; "
+                "use a new --out"
+            )
+        labels = stored["labels"] if isinstance(stored, dict) else stored
     else:
         grasp_module = load_module(grasp_model, action="grasp", device=cfg.device)
         labels = relay_labels(grasp_module, dirs, relay, cfg.device, progress)
-        labels_file.write_text(json.dumps(labels))
+        labels_file.write_text(json.dumps({"grasp_model_sha256": weights, "labels": labels}))
     examples = load_pregrasp_examples(dirs, labels)
     rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
     if not any(e.successes.any() for e in examples):
