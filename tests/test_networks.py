@@ -390,3 +390,21 @@ def test_canonical_turn_aligns_the_principal_axis_and_is_equivariant():
         back = turned[is_obj, :2] @ np.array([[c2, -s2], [s2, c2]]).T
         assert np.ptp(back[:, 0]) > 3 * np.ptp(back[:, 1])
     assert canonical_turn(cloud, np.zeros(len(cloud), bool)) == 0.0
+
+
+def test_push_proposals_are_clipped_into_the_collected_length_range():
+    """The cVAE's tail can decode pushes longer than the simulator accepts (0.5 m); the
+    policy scores and executes them clipped into the range the trials used."""
+    from preafford.learning.networks import GRASP, PUSH
+    from preafford.sim.sampling import PUSH_LENGTH_RANGE
+
+    net = PUSH.encode(torch.tensor([[0.6, 0.0], [0.0, -0.001], [0.1, 0.1]]))
+    out = PUSH.decode(PUSH.clip(net))
+    lengths = out.norm(dim=-1)
+    lo, hi = PUSH_LENGTH_RANGE
+    assert torch.all((lengths >= lo - 1e-6) & (lengths <= hi + 1e-6))
+    assert torch.allclose(out[0], torch.tensor([hi, 0.0]))  # direction kept
+    assert torch.allclose(out[1] / out[1].norm(), torch.tensor([0.0, -1.0]))
+    assert torch.allclose(out[2], torch.tensor([0.1, 0.1]))  # inside: unchanged
+    rot = torch.randn(5, 6)
+    assert torch.equal(GRASP.clip(rot), rot)

@@ -68,6 +68,7 @@ from preafford.learning.pointnet2 import (
     build_hierarchy,
     index_points,
 )
+from preafford.sim.sampling import PUSH_LENGTH_RANGE
 
 #: Push displacements are divided by this (m) on the network side: the mean push length
 #: of the data collection (preafford.sim.sampling.PUSH_LENGTH_MEAN).
@@ -173,6 +174,11 @@ class ActionSpace(ABC):
     def distance(self, pred: Tensor, target: Tensor) -> Tensor:
         """(..., dim), (..., dim) -> (...): the geometric loss to one target."""
 
+    def clip(self, net: Tensor) -> Tensor:
+        """(..., dim) network tensors -> the same, inside the range actions were
+        collected in (a proposal decoded from the cVAE's tail can leave it)."""
+        return net
+
     def geometric_loss(self, pred: Tensor, target: Tensor) -> Tensor:
         """(..., dim), (..., dim) -> (...): min of :meth:`distance` over the targets
         equivalent to ``target`` (the grasp's half-turn symmetry)."""
@@ -190,9 +196,17 @@ class PushSpace(ActionSpace):
     critic_output: str = "value"
     #: Metres per network unit.
     scale: float = PUSH_DISPLACEMENT_SCALE
+    #: Push lengths (m) the trials were collected with; proposals are clipped into it.
+    length_range: tuple[float, float] = PUSH_LENGTH_RANGE
 
     def encode(self, values: Tensor) -> Tensor:
         return values / self.scale
+
+    def clip(self, net: Tensor) -> Tensor:
+        """Scale each displacement so its length lies in ``length_range``."""
+        lo, hi = (v / self.scale for v in self.length_range)
+        length = net.norm(dim=-1, keepdim=True)
+        return net * (length.clamp(lo, hi) / length.clamp_min(1e-9))
 
     def decode(self, net: Tensor) -> Tensor:
         return net * self.scale
