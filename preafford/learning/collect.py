@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -194,7 +194,8 @@ class CollectConfig:
 
 #: CollectConfig fields added after datasets were first written, with their defaults: a
 #: dataset whose stored config lacks them resumes as if they were at these values.
-ADDED_DEFAULTS = {"proposal_model": "", "proposal_grasps": 4}
+ADDED_FIELDS = ("proposal_model", "proposal_grasps")
+ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
 
 @lru_cache(maxsize=512)
@@ -679,10 +680,8 @@ def collect(
     if trials < 1 or start < 0:
         raise ValueError("--trials must be >= 1 and --start >= 0")
     if cfg.proposal_model:
-        from preafford.learning.checkpoint import load_module
-
-        try:  # fail here, not in every trial
-            load_module(cfg.proposal_model, action="grasp")
+        try:  # fail here, not in every trial (in-process trials reuse the loaded policy)
+            _proposal_policy(str(cfg.proposal_model))
         except (OSError, ValueError) as exc:
             raise ValueError(f"proposal model {cfg.proposal_model!r}: {exc}") from exc
     workers = workers or os.cpu_count() or 1

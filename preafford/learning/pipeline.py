@@ -66,6 +66,11 @@ class PipelineConfig:
         d["pregrasp_train"] = self.pregrasp_train.to_dict()
         return d
 
+    @property
+    def rounds(self) -> int:
+        """On-policy rounds actually run (none without on-policy trials)."""
+        return self.onpolicy_rounds if self.onpolicy_trials else 0
+
     def onpolicy_train(self, init: Path) -> TrainConfig:
         """The fine-tune's TrainConfig: the grasp module's, started from ``init``."""
         critic, proposal, affordance = self.onpolicy_steps
@@ -187,7 +192,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     )
     grasp_run = out / "grasp"
     grasp_data = [out / "data" / "grasp"]
-    for r in range(1, cfg.onpolicy_rounds + 1 if cfg.onpolicy_trials else 1):
+    for r in range(1, cfg.rounds + 1):
         name = "grasp_onpolicy" if r == 1 else f"grasp_onpolicy{r}"
         prev = grasp_run
         ocfg = replace(gcfg, proposal_model=str(prev / "module"))
@@ -240,7 +245,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         "data": {
             "grasp_trials": cfg.grasp_trials,
             "onpolicy_grasp_trials": cfg.onpolicy_trials,
-            "onpolicy_rounds": cfg.onpolicy_rounds if cfg.onpolicy_trials else 0,
+            "onpolicy_rounds": cfg.rounds,
             "pregrasp_trials": cfg.pregrasp_trials,
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),
