@@ -202,23 +202,36 @@ def train_pregrasp_cmd(
     data: Annotated[list[Path], typer.Option(help="Pre-grasp dataset directories.")],
     grasp_model: Annotated[Path, typer.Option(help="The trained grasp module (run/module).")],
     out: _Out,
-    steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 1600,
-    affordance_steps: _AffordanceSteps = 400,
+    steps: Annotated[int, typer.Option(help="Critic + proposal steps.")] = 3000,
+    affordance_steps: _AffordanceSteps = 600,
     batch: _Batch = 16,
     lr: _Lr = 1e-3,
     seed: _Seed = 0,
     device: _Device = "cpu",
     backbone: _Backbone = "small",
+    value_loss: Annotated[str, typer.Option(help="C1's loss: mse or l1 (the paper's).")] = "mse",
+    unsafe_reward: Annotated[
+        float, typer.Option(help="C1's target for an unsafe push (0: the paper's eq. 8).")
+    ] = -0.5,
+    verify: Annotated[
+        bool, typer.Option(help="Execute the grasp after every relay success to confirm it.")
+    ] = True,
+    workers: Annotated[int, typer.Option(help="Verification processes (0 = all cores).")] = 0,
 ) -> None:
     """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1."""
-    from preafford.learning.train import train_pregrasp
+    from dataclasses import replace
 
+    from preafford.learning.train import RelayConfig, train_pregrasp
+
+    cfg = _train_config("push", steps, affordance_steps, batch, lr, seed, device, backbone)
     _report_training(
         lambda: train_pregrasp(
             data,
             grasp_model,
             out,
-            _train_config("push", steps, affordance_steps, batch, lr, seed, device, backbone),
+            replace(cfg, value_loss=value_loss),
+            RelayConfig(unsafe_reward=unsafe_reward, verify_successes=verify),
+            workers=workers,
         )
     )
 

@@ -70,6 +70,10 @@ class PolicyConfig:
     grasp_candidates: int = 64
     #: Pushes of the closed loop before the grasp is tried anyway.
     max_steps: int = 4
+    #: Grasp instead of pushing when the best push's C1 score (its predicted rise of
+    #: c2_hat, eq. 8) is below this: no push is expected to help, and a push can only
+    #: lose the object. None: the paper's rule (push whenever c2_hat < theta_g).
+    min_push_gain: float | None = None
     #: Points per observation at inference (the camera's n_points).
     n_points: int = 4096
     #: Give grasp proposals a score of 0 when the open gripper, swept along its approach
@@ -96,6 +100,11 @@ class PolicyConfig:
                 raise ValueError(f"PolicyConfig.{name} must be >= 1")
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
+        if self.min_push_gain is not None and not math.isfinite(self.min_push_gain):
+            raise ValueError(
+                f"PolicyConfig.min_push_gain must be a finite number or None, "
+                f"got {self.min_push_gain}"
+            )
 
 
 @dataclass
@@ -134,7 +143,8 @@ class ScoredGrasp:
 class Plan:
     """What the policy would do with one observation."""
 
-    verdict: str  # "grasp" (c2_hat >= theta_g) or "pregrasp"
+    #: "grasp" (c2_hat >= theta_g, or no push expected to gain min_push_gain) or "pregrasp"
+    verdict: str
     c2_hat: float
     theta_g: float
     action: Push | Grasp
@@ -437,23 +447,16 @@ class PreAffordPolicy:
         maps = self.affordance_maps(obs)
         grasps = self.grasp_proposals(obs, maps)
         c2_hat = float(np.mean([g.score for g in grasps]))
-        if c2_hat >= self.config.theta_g:
-            return Plan(
-                "grasp",
-                c2_hat,
-                self.config.theta_g,
-                grasps[0].action,
-                self.name,
-                grasps[0],
-                [],
-                grasps,
-            )
-        pushes = self.choose_pushes(obs, maps)
+        pushes = [] if c2_hat >= self.config.theta_g else self.choose_pushes(obs, maps)
+        gain = self.config.min_push_gain
+        # Pushes without a C1 score (the random-direction baseline) are never vetoed.
+        vetoed = gain is not None and bool(pushes) and pushes[0].score < gain
+        push_now = bool(pushes) and not vetoed
         return Plan(
-            "pregrasp",
+            "pregrasp" if push_now else "grasp",
             c2_hat,
             self.config.theta_g,
-            pushes[0].action,
+            pushes[0].action if push_now else grasps[0].action,
             self.name,
             grasps[0],
             pushes,

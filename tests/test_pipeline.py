@@ -83,6 +83,17 @@ def test_presets_fine_tune_on_policy_except_the_papers_recipe():
     assert PRESETS["paper"].onpolicy_trials == 0
 
 
+def test_cpu_presets_change_the_relay_and_the_papers_keeps_eq_8():
+    for name in ("small", "default"):
+        p = PRESETS[name]
+        assert p.relay.verify_successes and p.relay.unsafe_reward < 0, name
+        assert p.pregrasp_train.value_loss == "mse", name
+        assert p.grasp_train.value_loss == "l1", name  # unused by the BCE grasp critic
+    paper = PRESETS["paper"]
+    assert not paper.relay.verify_successes and paper.relay.unsafe_reward == 0.0
+    assert paper.pregrasp_train.value_loss == "l1"
+
+
 def _run(cfg: PipelineConfig, tmp_path):
     from preafford.learning.pipeline import run_pipeline
 

@@ -10,10 +10,13 @@ import torch
 from conftest import TINY_BACKBONE
 
 from preafford.learning.collect import CollectConfig, collect
+from preafford.learning.dataset import TrialStore
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.train import (
+    RelayConfig,
     TrainConfig,
     push_penalty,
+    push_reward,
     train_grasp,
     train_pregrasp,
 )
@@ -96,6 +99,39 @@ def test_a_changed_config_is_not_resumed(datasets, grasp_run):
         train_grasp([datasets / "grasp"], out, tiny("grasp", steps=7), progress=False)
 
 
+def test_a_run_from_before_a_new_config_field_resumes_at_its_old_value(grasp_run, datasets):
+    import shutil
+
+    out, _ = grasp_run
+    copy = out.parent / "before_value_loss"
+    shutil.copytree(out, copy)
+    state_file = copy / "train_state.json"
+    state = json.loads(state_file.read_text())
+    del state["config"]["value_loss"]  # as written before the field existed
+    state_file.write_text(json.dumps(state))
+    summary = train_grasp([datasets / "grasp"], copy, tiny("grasp"), progress=False)
+    assert "critic_accuracy" in summary["metrics"]
+    with pytest.raises(ValueError, match="different configuration"):
+        train_grasp([datasets / "grasp"], copy, tiny("grasp", value_loss="mse"), progress=False)
+    with pytest.raises(ValueError, match="value_loss must be one of l1, mse"):
+        tiny("push", value_loss="huber")
+
+
+@pytest.mark.parametrize(("loss", "fit"), [("l1", 0.0), ("mse", 0.3)])
+def test_value_losses_fit_the_median_or_the_mean_reward(loss, fit):
+    from preafford.learning.train import VALUE_LOSSES
+
+    # 3 of 10 pushes from one state gain 1.0: L1 fits the median (0), MSE the mean (0.3).
+    y = torch.tensor([1.0] * 3 + [0.0] * 7)
+    c = torch.zeros(1, requires_grad=True)
+    opt = torch.optim.SGD([c], lr=0.01)
+    for _ in range(2000):
+        opt.zero_grad()
+        VALUE_LOSSES[loss](c.expand(10), y).backward()
+        opt.step()
+    assert c.item() == pytest.approx(fit, abs=0.02)
+
+
 def test_push_penalty_follows_eq_8():
     safe = {
         "safe": True,
@@ -110,6 +146,23 @@ def test_push_penalty_follows_eq_8():
     assert push_penalty({**safe, "safe": False}) == 0.0
 
 
+def test_an_unsafe_push_is_rewarded_below_one_that_does_nothing():
+    safe = {
+        "safe": True,
+        "observed_after": True,
+        "gripper_object_displacement": 0.0,
+        "yaw_change": 0.0,
+    }
+    cfg = RelayConfig()
+    assert push_reward(safe, 0.1, 0.7, cfg) == pytest.approx(0.6)
+    assert push_reward(safe, 0.1, 0.1, cfg) == 0.0
+    fell = {**safe, "safe": False, "fell_off": True}
+    assert push_reward(fell, 0.1, 0.9, cfg) == cfg.unsafe_reward < 0
+    assert push_reward(fell, 0.1, 0.9, RelayConfig(unsafe_reward=0.0)) == 0.0  # eq. 8
+    with pytest.raises(ValueError, match="unsafe_reward must lie in"):
+        RelayConfig(unsafe_reward=0.5)
+
+
 def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
     out, _ = grasp_run
     summary = train_pregrasp(
@@ -120,7 +173,12 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
     assert len(labels) == 12 and len(stored["grasp_model_sha256"]) == 64
     for r in labels:
         assert 0.0 <= r["c2_before"] <= 1.0 and 0.0 <= r["c2_after"] <= 1.0
-        assert r["reward"] == pytest.approx(r["penalty"] * (r["c2_after"] - r["c2_before"]))
+    metas = {m["index"]: m for m in TrialStore([datasets / "pre"]).meta}
+    for r in labels:
+        if metas[r["index"]]["safe"]:
+            assert r["reward"] == pytest.approx(r["penalty"] * (r["c2_after"] - r["c2_before"]))
+        else:  # an unsafe push ends the closed loop: ranked below one that does nothing
+            assert r["penalty"] == 0.0 and r["reward"] == RelayConfig().unsafe_reward < 0
         assert r["success"] == (r["penalty"] > 0 and r["c2_after"] - r["c2_before"] > 0.4)
     assert "critic_l1" in summary["metrics"]
     # P1 always has examples: the paper's successes, or the best-rewarded safe pushes.
@@ -135,6 +193,94 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
         train_pregrasp(
             [datasets / "pre"], other / "module", tmp_path / "pre", tiny("push"), progress=False
         )
+
+
+def test_verification_executes_the_grasp_and_refutes_failed_successes(
+    datasets, grasp_run, tmp_path, monkeypatch
+):
+    from preafford.learning import train as train_mod
+    from preafford.learning.train import label_outcome, verify_push, verify_successes
+
+    out, _ = grasp_run
+    train_pregrasp(
+        [datasets / "pre"], out / "module", tmp_path / "pre", tiny("push"), progress=False
+    )
+    labels = json.loads((tmp_path / "pre" / "relay_labels.json").read_text())["labels"]
+    for r in labels[:4]:  # pretend the relay called these successful
+        r["success"] = True
+    cfg = RelayConfig(verify_successes=True, verify_points=512)
+    writes = []
+    verify_successes(
+        [datasets / "pre"], out / "module", labels, cfg, workers=1, progress=False,
+        on_rows=lambda rows: writes.append(len(rows)),
+    )  # fmt: skip
+    assert writes, "the labels are written (an interrupted verification resumes)"
+    checked = [r for r in labels if "verified" in r]
+    assert {r["index"] for r in labels if r["success"]} == {r["index"] for r in checked}
+    store = TrialStore([datasets / "pre"])
+    pos = {m["index"]: i for i, m in enumerate(store.meta)}
+    job = train_mod._VerifyJob((str(datasets / "pre"),), str(out / "module"), 512)
+    for r in checked:  # the grasp really was executed in the simulator: same outcome again
+        assert verify_push(job, pos[r["index"]]) == (r["index"], r["verified"])
+        meta = store.meta[pos[r["index"]]]
+        reward, success = label_outcome(meta, r, cfg)
+        assert success == r["verified"]
+        if not r["verified"] and meta["safe"]:
+            assert reward == pytest.approx(-r["penalty"] * r["c2_before"])
+    # Verified rows are not checked again.
+    monkeypatch.setattr(train_mod, "verify_push", lambda *a: pytest.fail("re-verified"))
+    verify_successes([datasets / "pre"], out / "module", labels, cfg, workers=1, progress=False)
+
+
+def test_an_interrupted_relay_resumes_with_the_same_labels(
+    datasets, grasp_run, tmp_path, monkeypatch
+):
+    from preafford.learning import train as train_mod
+
+    out, _ = grasp_run
+    monkeypatch.setattr(train_mod, "RELAY_BATCH", 4)
+    monkeypatch.setattr(train_mod, "RELAY_SAVE_EVERY", 4)
+    cfg = tiny("push")
+    train_pregrasp([datasets / "pre"], out / "module", tmp_path / "whole", cfg, progress=False)
+    whole = json.loads((tmp_path / "whole" / "relay_labels.json").read_text())["labels"]
+
+    real = train_mod.graspability
+    calls = {"n": 0}
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 5:  # the third batch's "before" observations
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(train_mod, "graspability", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        train_pregrasp([datasets / "pre"], out / "module", tmp_path / "cut", cfg, progress=False)
+    saved = json.loads((tmp_path / "cut" / "relay_labels.json").read_text())["labels"]
+    assert [r["index"] for r in saved] == [r["index"] for r in whole[:8]]
+    calls["n"] = -100  # no more interrupts: the resume labels only the last batch
+    train_pregrasp([datasets / "pre"], out / "module", tmp_path / "cut", cfg, progress=False)
+    assert calls["n"] == -100 + 2
+    resumed = json.loads((tmp_path / "cut" / "relay_labels.json").read_text())["labels"]
+    assert resumed == whole
+
+
+def test_a_finished_run_on_other_data_is_not_resumed(datasets, grasp_run, tmp_path):
+    import shutil
+
+    out, _ = grasp_run
+    shutil.copytree(out, tmp_path / "run")
+    shutil.copytree(datasets / "grasp", tmp_path / "grown")
+    collect(
+        CollectConfig(kind="grasp", **DATA),
+        tmp_path / "grown",
+        4,
+        workers=1,
+        progress=False,
+        start=24,
+    )
+    with pytest.raises(ValueError, match="holds a run on 24 trials, the data now has 28"):
+        train_grasp([tmp_path / "grown"], tmp_path / "run", tiny("grasp"), progress=False)
 
 
 def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, grasp_run, tmp_path):
@@ -178,6 +324,19 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, gras
         assert run.steps[-1].c2_after is None
     with pytest.raises(FileNotFoundError, match="no policy directory"):
         PreAffordPolicy.load(tmp_path / "missing")
+    # min_push_gain: grasp when no push's C1 score reaches it (the pushes are still shown).
+    never = loaded.with_config(theta_g=1.0)
+    assert never.plan(obs).verdict == "pregrasp"
+    best = never.plan(obs).push_proposals[0].score
+    veto = never.with_config(min_push_gain=best + 1e-3).plan(obs)
+    assert veto.verdict == "grasp" and isinstance(veto.action, Grasp)
+    assert veto.push_proposals[0].score == best
+    assert never.with_config(min_push_gain=best - 1e-3).plan(obs).verdict == "pregrasp"
+    # The random-direction baseline has no C1 score to veto with.
+    rand = never.baseline("random_direction").with_config(min_push_gain=best + 1e-3)
+    assert rand.plan(obs).verdict == "pregrasp"
+    with pytest.raises(ValueError, match="min_push_gain must be a finite number"):
+        PolicyConfig(min_push_gain=float("nan"))
 
 
 def test_examples_with_different_action_counts_batch_with_a_mask():

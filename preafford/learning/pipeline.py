@@ -24,7 +24,7 @@ from pathlib import Path
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.pointnet2 import PointNet2Config
-from preafford.learning.train import GraspabilityConfig, TrainConfig, train_grasp, train_pregrasp
+from preafford.learning.train import RelayConfig, TrainConfig, train_grasp, train_pregrasp
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class PipelineConfig:
     onpolicy_lr: float = 5e-4
     #: Points stored per observation (training resolution).
     n_points: int = 2048
-    relay: GraspabilityConfig = field(default_factory=GraspabilityConfig)
+    relay: RelayConfig = field(default_factory=RelayConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -89,8 +89,13 @@ class PipelineConfig:
 CPU_CRITIC_LAYERS = 3
 CPU_HIDDEN = 256
 CPU_FRAME = "canonical"
-#: The paper's heads: one hidden layer of 128, the world-aligned frame.
-PAPER_HEADS = (1, 128, "world")
+#: The pre-grasp critic's loss in the CPU presets (see TrainConfig.value_loss).
+CPU_VALUE_LOSS = "mse"
+#: The CPU presets' relay: unsafe pushes ranked below useless ones, successes verified.
+CPU_RELAY = RelayConfig(verify_successes=True)
+#: The paper's heads: one hidden layer of 128, the world-aligned frame, the L1 critic
+#: (the grasp critic is a BCE classifier either way).
+PAPER_HEADS = (1, 128, "world", "l1")
 
 
 def train_config(
@@ -102,6 +107,7 @@ def train_config(
     critic_layers: int = CPU_CRITIC_LAYERS,
     hidden: int = CPU_HIDDEN,
     frame: str = CPU_FRAME,
+    value_loss: str = "l1",
 ) -> TrainConfig:
     """One module's TrainConfig with the given heads (the CPU presets' by default)."""
     return TrainConfig(
@@ -115,6 +121,7 @@ def train_config(
         critic_steps=critic,
         affordance_steps=affordance,
         batch_size=batch,
+        value_loss=value_loss,
     )
 
 
@@ -124,16 +131,22 @@ PRESETS: dict[str, PipelineConfig] = {
         grasp_trials=2000,
         pregrasp_trials=2000,
         grasp_train=train_config("grasp", 1500, 200, PointNet2Config.small()),
-        pregrasp_train=train_config("push", 800, 200, PointNet2Config.small()),
+        pregrasp_train=train_config(
+            "push", 800, 200, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
+        ),
+        relay=CPU_RELAY,
         onpolicy_trials=800,
         onpolicy_steps=(600, 150, 200),
     ),
     "default": PipelineConfig(
         name="default",
         grasp_trials=4000,
-        pregrasp_trials=4000,
+        pregrasp_trials=16000,
         grasp_train=train_config("grasp", 4000, 400, PointNet2Config.small()),
-        pregrasp_train=train_config("push", 1600, 400, PointNet2Config.small()),
+        pregrasp_train=train_config(
+            "push", 3000, 600, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
+        ),
+        relay=CPU_RELAY,
         onpolicy_trials=2000,
         onpolicy_steps=(1500, 300, 400),
     ),
@@ -144,7 +157,7 @@ PRESETS: dict[str, PipelineConfig] = {
         n_points=8192,
         grasp_train=train_config("grasp", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
         pregrasp_train=train_config("push", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
-        relay=GraspabilityConfig(top_points=20, proposals=20),
+        relay=RelayConfig(top_points=20, proposals=20, unsafe_reward=0.0),
     ),
 }
 
@@ -232,6 +245,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             cfg.pregrasp_train,
             cfg.relay,
             progress,
+            workers,
         ),
     )
     policy = PreAffordPolicy(

@@ -16,6 +16,8 @@ Relay: every pre-grasp trial is labelled with the grasp module's graspability c2
   p_r = exp(-|dyaw| / b): the object's turn about the vertical, b = 1.0 rad. Tilting is
         what slots and slopes are for, so only the in-plane spin is penalised;
   p_s = 0 when the object fell off the table or the gripper hit the environment, else 1.
+  An unsafe push's reward is RelayConfig.unsafe_reward (< 0, not in the paper) instead of
+  eq. 8's 0: it ends the closed loop, so C1 must rank it below a push that does nothing.
 A push is successful when it is safe and raises c2_hat by more than 0.4 (the paper's
 "more than 40 %", read as an absolute rise of the score: the score before is ~0 for a
 hard object, so a relative rise would be undefined).
@@ -40,7 +42,9 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +71,14 @@ VAL_REMAINDER = 4
 PENALTY_DISPLACEMENT_SCALE = 0.15
 #: Scale b (rad) of the rotation penalty p_r.
 PENALTY_ROTATION_SCALE = 1.0
+#: Observations per relay batch, and how many trials the relay labels between writes of
+#: the labels so far (an interrupt resumes there; a multiple of the batch).
+RELAY_BATCH = 16
+RELAY_SAVE_EVERY = 512
+#: The verification writes the labels after this many checked pushes.
+VERIFY_SAVE_EVERY = 64
+#: Seeds of the verification's observations (offset from the trial index).
+VERIFY_SEED = 7_000_000
 #: A push is successful when the graspability rises by more than this.
 PUSH_SUCCESS_RISE = 0.4
 #: When no push passes that bar, P1 trains on this share of best-rewarded pushes.
@@ -81,17 +93,49 @@ AFFORDANCE_ENV_POINTS = 16
 
 
 @dataclass(frozen=True)
-class GraspabilityConfig:
-    """How c2_hat (eq. 3) is computed: top n2 points by A2, m2 proposals of P2 each."""
+class RelayConfig:
+    """How the relay labels pushes: c2_hat (eq. 3) from the top n2 points by A2 with m2
+    proposals of P2 each, and the reward of a push that ends the episode."""
 
     #: n2: the points with the highest A2 scores that are evaluated.
     top_points: int = 10
     #: m2: proposals per point.
     proposals: int = 10
+    #: C1's target for an unsafe push (fell off, gripper hit the scene, blew up). Eq. 8
+    #: gives it p_s = 0, the same 0 as a push that changes nothing; but an unsafe push
+    #: ends the closed loop in failure while a useless one leaves another try, so C1 must
+    #: rank it below. With 0, C1 preferred long pushes that reach the edge now and then and
+    #: fall off more often (7 of 10 edge episodes ended with an unsafe push). Not in the
+    #: paper; 0.0 restores eq. 8.
+    unsafe_reward: float = -0.5
+    #: Check every push the relay calls successful by executing the grasp module's best
+    #: grasp (the one the closed loop would execute: necessity-check proposals after the
+    #: collision check, on a fresh observation at ``verify_points``) on the stored state
+    #: after the push; a push whose grasp fails is not a success, and its c2_after counts
+    #: as 0. Not in the paper: c2_hat on 2,048-point training clouds rose by 0.4 for pushes
+    #: that left the object ungraspable (against the wall, in a slot) far more often than
+    #: for real ones. False: the paper's relay.
+    verify_successes: bool = False
+    #: Points of the verification's observation (the policy's inference resolution).
+    verify_points: int = 4096
 
     def __post_init__(self) -> None:
         if self.top_points < 1 or self.proposals < 1:
-            raise ValueError("GraspabilityConfig.top_points and proposals must be >= 1")
+            raise ValueError("RelayConfig.top_points and proposals must be >= 1")
+        if not -1.0 <= self.unsafe_reward <= 0.0:
+            raise ValueError(
+                f"RelayConfig.unsafe_reward must lie in [-1, 0], got {self.unsafe_reward}"
+            )
+
+
+#: Regression losses of a value critic (TrainConfig.value_loss).
+VALUE_LOSSES = {
+    "l1": lambda raw, y: (raw - y).abs().mean(),
+    "mse": lambda raw, y: ((raw - y) ** 2).mean(),
+}
+#: TrainConfig fields added after runs were written, at the value those runs used: a run
+#: whose stored config lacks one resumes as if it had been set so.
+TRAIN_ADDED_DEFAULTS = {"value_loss": "l1"}
 
 
 @dataclass(frozen=True)
@@ -131,6 +175,11 @@ class TrainConfig:
     #: instead of a fresh initialisation; its architecture must equal ``module``. Empty:
     #: train from scratch.
     init: str = ""
+    #: The value (pre-grasp) critic's regression loss: "l1" (the paper's) or "mse". L1
+    #: fits the conditional median of the reward, which is ~0 for every push whose
+    #: chance of success is below one half (all of them, with relay labels), so C1 came
+    #: out flat; the squared error fits the mean, the expected gain C1 is ranked by.
+    value_loss: str = "l1"
 
     def __post_init__(self) -> None:
         if isinstance(self.module, dict):
@@ -150,6 +199,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
         if not 0.0 < self.target_success_share < 1.0:
             raise ValueError("TrainConfig.target_success_share must be in (0, 1)")
+        if self.value_loss not in VALUE_LOSSES:
+            raise ValueError(
+                f"TrainConfig.value_loss must be one of {', '.join(VALUE_LOSSES)}, "
+                f"got {self.value_loss!r}"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -322,9 +376,23 @@ class _Run:
         if not state_file.exists():
             return
         state = json.loads(state_file.read_text())
-        if state.get("config") != json.loads(json.dumps(self.cfg.to_dict())):
+        stored = {**TRAIN_ADDED_DEFAULTS, **state.get("config", {})}
+        if stored != json.loads(json.dumps(self.cfg.to_dict())):
             raise ValueError(
                 f"{self.out} holds a run with a different configuration; use a new --out"
+            )
+        trials = state.get("trials")
+        if trials is not None and trials != self.meta.get("trials"):
+            # The dataset grew (or shrank) since: a finished run would be returned stale.
+            raise ValueError(
+                f"{self.out} holds a run on {trials} trials, the data now has "
+                f"{self.meta.get('trials')}; use a new --out"
+            )
+        labels = state.get("labels_sha256")
+        if labels is not None and labels != self.meta.get("labels_sha256"):
+            raise ValueError(
+                f"{self.out} holds a run on other labels (another relay rule or "
+                "verification); use a new --out"
             )
         loaded = load_module(self.ckpt, action=self.cfg.module.action, device=self.device)
         self.module.load_state_dict(loaded.state_dict())
@@ -338,7 +406,12 @@ class _Run:
         )
         if optimizer is not None:
             torch.save(optimizer.state_dict(), self.out / "optimizer.pt")
-        record = {"config": json.loads(json.dumps(self.cfg.to_dict())), "state": self.state}
+        record = {
+            "config": json.loads(json.dumps(self.cfg.to_dict())),
+            "trials": self.meta.get("trials"),
+            "labels_sha256": self.meta.get("labels_sha256"),
+            "state": self.state,
+        }
         tmp = self.out / "train_state.json.tmp"
         tmp.write_text(json.dumps(record, indent=1))
         tmp.replace(self.out / "train_state.json")
@@ -518,7 +591,7 @@ def train_module(
                     raw, y, pos_weight=pos_weight
                 )
             else:
-                loss_c = (raw - y).abs().mean()
+                loss_c = VALUE_LOSSES[cfg.value_loss](raw, y)
             loss_p = torch.zeros((), device=dev)
             if ok.any():
                 loss_p = module.proposal_loss(f_c[ok], p_c[ok], net_act[ok], tgen)
@@ -590,6 +663,15 @@ def _auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
     return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
 
 
+def _spearman(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Rank correlation (average ranks for ties); None when either side is constant."""
+    from scipy.stats import spearmanr
+
+    if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return None
+    return float(spearmanr(a, b).statistic)
+
+
 @torch.no_grad()
 def validate_module(
     module: Module,
@@ -602,7 +684,7 @@ def validate_module(
     """Critic accuracy / AUC (grasp) or L1 (push), proposal coverage, affordance L1."""
     module.eval()
     space = module.action_space
-    scores, labels, cover, aff, hard = [], [], [], [], []
+    scores, labels, cover, aff, hard, good = [], [], [], [], [], []
     gen = torch.Generator(device=dev).manual_seed(0)
     for start in range(0, len(val), 16):
         idx = np.arange(start, min(len(val), start + 16))
@@ -617,6 +699,7 @@ def validate_module(
         act, ok = act[valid], ok[valid]
         scores.append(module.critic(f_c, p_c, space.encode(act)[:, None, :])[:, 0].cpu().numpy())
         labels.append(label[valid].cpu().numpy())
+        good.append(ok.cpu().numpy())
         hard.append(np.repeat([val_ex[i].hard for i in idx], valid.sum(1).cpu().numpy()))
         if ok.any():
             props = module.propose(f_c[ok], p_c[ok], coverage_proposals, gen)
@@ -642,6 +725,10 @@ def validate_module(
         out["val_success_share"] = float(yb.mean())
     else:
         out["critic_l1"] = float(np.abs(s - y).mean())
+        # Whether C1 ranks pushes as the relay did: the successful ones above the rest,
+        # and the rewards in order (an L1 fit can be small while ranking nothing).
+        out["critic_auc_success"] = _auc(s, np.concatenate(good).astype(bool))
+        out["critic_spearman"] = _spearman(s, y)
     if cover:
         d = np.concatenate(cover)
         out["proposal_coverage"] = float((d < COVERAGE_DISTANCE[space.name]).mean())
@@ -661,7 +748,7 @@ def graspability(
     feats: Tensor,
     h: Hierarchy,
     obj: Tensor,
-    cfg: GraspabilityConfig,
+    cfg: RelayConfig,
     gen: torch.Generator | None = None,
     features: Tensor | None = None,
 ) -> Tensor:
@@ -682,19 +769,29 @@ def graspability(
 def relay_labels(
     grasp_module: Module,
     dirs: list[Path],
-    cfg: GraspabilityConfig,
+    cfg: RelayConfig,
     device: str = "cpu",
     progress: bool = True,
-    batch: int = 16,
+    batch: int | None = None,
+    skip: set[int] = frozenset(),
+    on_rows: Callable[[list[dict]], None] | None = None,
+    rows_every: int | None = None,
 ) -> list[dict]:
-    """Label every pre-grasp trial with c2_hat before/after, the penalties and the reward."""
+    """Label every pre-grasp trial with c2_hat before/after, the penalties and the reward.
+
+    Trials whose index is in ``skip`` (already labelled) are left out; ``on_rows`` gets
+    the rows labelled so far every ``rows_every`` trials, so that an interrupted relay
+    can resume.
+    """
     store = TrialStore(dirs)
     if store.kind != "pregrasp":
         raise ValueError(f"{dirs}: expected pre-grasp trials, got {store.kind}")
+    batch = batch or RELAY_BATCH
+    rows_every = rows_every or RELAY_SAVE_EVERY
     dev = torch.device(device)
     grasp_module = grasp_module.to(dev).eval()
     bb = grasp_module.config.backbone
-    gen = torch.Generator(device=dev).manual_seed(0)
+    gen = torch.Generator(device=dev)
     rows: list[dict] = []
     keys = [
         "before_points",
@@ -704,11 +801,15 @@ def relay_labels(
         "after_normals",
         "after_is_object",
     ]
-    n = len(store)
-    scores = {"before": np.zeros(n), "after": np.zeros(n)}
-    for start in tqdm(range(0, n, batch), desc="relay labels", disable=not progress):
-        idx = list(range(start, min(n, start + batch)))
+    todo = [i for i, m in enumerate(store.meta) if m["index"] not in skip]
+    since_saved = 0
+    for start in tqdm(range(0, len(todo), batch), desc="relay labels", disable=not progress):
+        idx = todo[start : start + batch]
+        # cVAE noise seeded by the batch's first trial: a resumed relay labels the
+        # remaining batches exactly as an uninterrupted one.
+        gen.manual_seed(int(store.meta[idx[0]]["index"]))
         arrs = [store.arrays(i, keys) for i in idx]
+        scores = {"before": np.zeros(len(idx)), "after": np.zeros(len(idx))}
         for when in ("before", "after"):
             valid = [
                 j
@@ -733,21 +834,25 @@ def relay_labels(
                 xyz, nrm = xyz @ rz.transpose(1, 2), nrm @ rz.transpose(1, 2)
             h = build_hierarchy(xyz, bb)
             c2 = graspability(grasp_module, xyz, input_features(nrm, obj), h, obj, cfg, gen)
-            for j, v in zip(valid, c2.cpu().numpy(), strict=True):
-                scores[when][idx[j]] = float(v)
-    for i, m in enumerate(store.meta):
-        before, after = scores["before"][i], scores["after"][i]
-        p = push_penalty(m)
-        rows.append(
-            {
-                "index": m["index"],
-                "c2_before": before,
-                "c2_after": after,
-                "penalty": p,
-                "reward": p * (after - before),
-                "success": bool(p > 0 and after - before > PUSH_SUCCESS_RISE),
-            }
-        )
+            scores[when][valid] = c2.cpu().numpy()
+        for j, i in enumerate(idx):
+            m = store.meta[i]
+            before, after = float(scores["before"][j]), float(scores["after"][j])
+            p = push_penalty(m)
+            rows.append(
+                {
+                    "index": m["index"],
+                    "c2_before": before,
+                    "c2_after": after,
+                    "penalty": p,
+                    "reward": push_reward(m, before, after, cfg),
+                    "success": bool(p > 0 and after - before > PUSH_SUCCESS_RISE),
+                }
+            )
+        since_saved += len(idx)
+        if on_rows is not None and since_saved >= rows_every:
+            on_rows(rows)
+            since_saved = 0
     return rows
 
 
@@ -760,22 +865,120 @@ def push_penalty(meta: dict) -> float:
     return p_d * p_r
 
 
-def load_pregrasp_examples(dirs: list[Path], labels: list[dict]) -> list[Example]:
+def push_reward(meta: dict, c2_before: float, c2_after: float, cfg: RelayConfig) -> float:
+    """C1's target: p * (c2_after - c2_before) (eq. 8), or ``cfg.unsafe_reward`` for a
+    push that was not safe."""
+    if not meta.get("safe", False):
+        return cfg.unsafe_reward
+    return push_penalty(meta) * (c2_after - c2_before)
+
+
+def label_outcome(meta: dict, row: dict, cfg: RelayConfig) -> tuple[float, bool]:
+    """(reward, success) of one labelled trial; a success the verification refuted
+    (``row["verified"] is False``) is no success and its c2_after counts as 0."""
+    refuted = cfg.verify_successes and row.get("verified") is False
+    after = 0.0 if refuted else float(row["c2_after"])
+    success = bool(row["success"]) and not refuted
+    return push_reward(meta, float(row["c2_before"]), after, cfg), success
+
+
+@dataclass(frozen=True)
+class _VerifyJob:
+    """What a verification worker needs (picklable)."""
+
+    dirs: tuple[str, ...]
+    grasp_model: str
+    n_points: int
+
+
+@lru_cache(maxsize=2)
+def _verify_store(dirs: tuple[str, ...]) -> TrialStore:
+    return TrialStore([Path(d) for d in dirs])
+
+
+def verify_push(job: _VerifyJob, position: int) -> tuple[int, bool]:
+    """(trial index, whether the grasp module's best grasp succeeds after the push)."""
+    from preafford.learning.collect import cached_object, cached_scene, proposal_grasps
+    from preafford.sim.camera import CameraConfig, observe
+    from preafford.sim.primitives import grasp
+    from preafford.sim.state import ObjectState
+
+    store = _verify_store(job.dirs)
+    m = store.meta[position]
+    s = np.asarray(store.arrays(position, ["state_after"])["state_after"], np.float64)
+    scene, obj = cached_scene(m["scene"], m["scene_seed"]), cached_object(m["category"], m["shape"])
+    state = ObjectState(tuple(map(float, s[:3])), tuple(map(float, s[3:])))
+    try:
+        obs = observe(scene, obj, state, seed=VERIFY_SEED + int(m["index"]),
+                      config=CameraConfig(n_points=job.n_points))  # fmt: skip
+        best = proposal_grasps(job.grasp_model, obs, 1)
+        ok = bool(best) and grasp(scene, obj, state, best[0][1]).success
+    except ValueError:  # no view of the object, a grasp off its surface: not graspable
+        ok = False
+    return int(m["index"]), ok
+
+
+def verify_successes(
+    dirs: list[Path],
+    grasp_model: Path,
+    labels: list[dict],
+    cfg: RelayConfig,
+    workers: int = 0,
+    progress: bool = True,
+    on_rows: Callable[[list[dict]], None] | None = None,
+) -> list[dict]:
+    """Set ``verified`` on every successful row that lacks it (see
+    RelayConfig.verify_successes); ``on_rows(labels)`` is called now and then so that an
+    interrupted verification resumes. Returns ``labels`` (updated in place)."""
+    import os
+
+    from preafford.learning.collect import _local_results
+
+    store = TrialStore(dirs)
+    position = {m["index"]: i for i, m in enumerate(store.meta)}
+    todo = [r for r in labels if r["success"] and "verified" not in r]
+    if not todo:
+        return labels
+    by_index = {r["index"]: r for r in todo}
+    job = _VerifyJob(tuple(str(d) for d in dirs), str(grasp_model), cfg.verify_points)
+    workers = workers or os.cpu_count() or 1
+    results = _local_results(job, [position[r["index"]] for r in todo], workers, verify_push)
+    bar = tqdm(total=len(todo), desc="verify pushes", disable=not progress)
+    for n, (index, ok) in enumerate(results, 1):
+        by_index[index]["verified"] = ok
+        bar.update(1)
+        if on_rows is not None and n % VERIFY_SAVE_EVERY == 0:
+            on_rows(labels)
+    bar.close()
+    if on_rows is not None:
+        on_rows(labels)
+    return labels
+
+
+def load_pregrasp_examples(
+    dirs: list[Path], labels: list[dict], cfg: RelayConfig = RelayConfig()
+) -> list[Example]:
+    """One example per pre-grasp trial; the reward is recomputed from the stored c2_hat
+    values with ``cfg`` (so a stored label file serves any reward rule)."""
     store = TrialStore(dirs)
     by_index = {r["index"]: r for r in labels}
-    return [
-        _example(
-            store,
-            i,
-            "before_",
-            [m["contact_index"]],
-            [m["displacement"]],
-            [float(by_index[m["index"]]["reward"])],
-            [bool(by_index[m["index"]]["success"])],
-            m,
+
+    out = []
+    for i, m in enumerate(store.meta):
+        reward, success = label_outcome(m, by_index[m["index"]], cfg)
+        out.append(
+            _example(
+                store,
+                i,
+                "before_",
+                [m["contact_index"]],
+                [m["displacement"]],
+                [reward],
+                [success],
+                m,
+            )  # fmt: skip
         )
-        for i, m in enumerate(store.meta)
-    ]
+    return out
 
 
 def train_grasp(dirs: list[Path], out: Path, cfg: TrainConfig, progress: bool = True) -> dict:
@@ -799,10 +1002,12 @@ def train_pregrasp(
     grasp_model: Path,
     out: Path,
     cfg: TrainConfig,
-    relay: GraspabilityConfig = GraspabilityConfig(),
+    relay: RelayConfig = RelayConfig(),
     progress: bool = True,
+    workers: int = 0,
 ) -> dict:
-    """Label the pre-grasp trials with the grasp module, then train C1 + P1 and A1."""
+    """Label the pre-grasp trials with the grasp module (and verify its successes when
+    ``relay.verify_successes``, on ``workers`` processes), then train C1 + P1 and A1."""
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -818,10 +1023,31 @@ def train_pregrasp(
             )
         labels = stored["labels"] if isinstance(stored, dict) else stored
     else:
+        labels = []
+    done = {r["index"] for r in labels}
+
+    def write(rows: list[dict]) -> None:
+        tmp = labels_file.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({"grasp_model_sha256": weights, "labels": rows}))
+        tmp.replace(labels_file)
+
+    if any(m["index"] not in done for m in TrialStore(dirs).meta):
+        # New trials (a fresh run, or a dataset extended since): label only those.
         grasp_module = load_module(grasp_model, action="grasp", device=cfg.device)
-        labels = relay_labels(grasp_module, dirs, relay, cfg.device, progress)
-        labels_file.write_text(json.dumps({"grasp_model_sha256": weights, "labels": labels}))
-    examples = load_pregrasp_examples(dirs, labels)
+        rows = relay_labels(
+            grasp_module,
+            dirs,
+            relay,
+            cfg.device,
+            progress,
+            skip=done,
+            on_rows=lambda new: write(labels + new),
+        )
+        labels = labels + rows
+        write(labels)
+    if relay.verify_successes:
+        verify_successes(dirs, grasp_model, labels, relay, workers, progress, write)
+    examples = load_pregrasp_examples(dirs, labels, relay)
     rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
     if not any(e.successes.any() for e in examples):
         # No push passed the paper's bar (a weak grasp module): P1 then learns from the
@@ -838,6 +1064,10 @@ def train_pregrasp(
         "push_success_share": float(np.mean([e.successes.any() for e in examples])),
         "push_success_rule": rule,
         "relay": asdict(relay),
+        # What C1 and P1 learn from: a resumed run must have been trained on the same.
+        "labels_sha256": hashlib.sha256(
+            np.concatenate([np.r_[e.labels, e.successes] for e in examples]).tobytes()
+        ).hexdigest(),
     }
     metrics = train_module(examples, cfg, out, meta, progress, validate_module)
     return _finish(out, cfg, metrics, meta, t0)
@@ -855,7 +1085,7 @@ def _finish(out: Path, cfg: TrainConfig, metrics: dict, meta: dict, t0: float) -
 
 
 __all__ = [
-    "GraspabilityConfig",
+    "RelayConfig",
     "TrainConfig",
     "graspability",
     "push_penalty",
