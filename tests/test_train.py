@@ -211,9 +211,14 @@ def test_verification_executes_the_grasp_and_refutes_failed_successes(
     cfg = RelayConfig(verify_successes=True, verify_points=512)
     writes = []
     verify_successes(
-        [datasets / "pre"], out / "module", labels, cfg, workers=1, progress=False,
+        [datasets / "pre"],
+        out / "module",
+        labels,
+        cfg,
+        workers=1,
+        progress=False,
         on_rows=lambda rows: writes.append(len(rows)),
-    )  # fmt: skip
+    )
     assert writes, "the labels are written (an interrupted verification resumes)"
     checked = [r for r in labels if "verified" in r]
     assert {r["index"] for r in labels if r["success"]} == {r["index"] for r in checked}

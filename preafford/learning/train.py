@@ -909,8 +909,8 @@ def verify_push(job: _VerifyJob, position: int) -> tuple[int, bool]:
     scene, obj = cached_scene(m["scene"], m["scene_seed"]), cached_object(m["category"], m["shape"])
     state = ObjectState(tuple(map(float, s[:3])), tuple(map(float, s[3:])))
     try:
-        obs = observe(scene, obj, state, seed=VERIFY_SEED + int(m["index"]),
-                      config=CameraConfig(n_points=job.n_points))  # fmt: skip
+        seed = VERIFY_SEED + int(m["index"])
+        obs = observe(scene, obj, state, seed=seed, config=CameraConfig(n_points=job.n_points))
         best = proposal_grasps(job.grasp_model, obs, 1)
         ok = bool(best) and grasp(scene, obj, state, best[0][1]).success
     except ValueError:  # no view of the object, a grasp off its surface: not graspable
@@ -962,7 +962,6 @@ def load_pregrasp_examples(
     values with ``cfg`` (so a stored label file serves any reward rule)."""
     store = TrialStore(dirs)
     by_index = {r["index"]: r for r in labels}
-
     out = []
     for i, m in enumerate(store.meta):
         reward, success = label_outcome(m, by_index[m["index"]], cfg)
@@ -976,7 +975,7 @@ def load_pregrasp_examples(
                 [reward],
                 [success],
                 m,
-            )  # fmt: skip
+            )
         )
     return out
 
