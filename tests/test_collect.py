@@ -240,3 +240,25 @@ def test_a_grasp_trial_labels_several_grasps_of_one_state(tmp_path):
     assert examples[0].actions.shape == (3, 3)
     with pytest.raises(ValueError, match="grasps_per_state must be >= 1"):
         CollectConfig(kind="grasp", grasps_per_state=0)
+
+
+def test_wall_grasp_states_stood_up_by_the_pivot():
+    """pivot_share 1: every hard object pushed against a wall is then pivoted; slabs stand
+    (tilted > 80 degrees) in the stored state. The default, 0, never pivots."""
+    from scipy.spatial.transform import Rotation
+
+    base = dict(SMALL, scenes=("wall",), categories=("tablet", "keyboard"))
+    pivoted = CollectConfig(kind="grasp", pivot_share=1.0, grasps_per_state=1, **base)
+    tilts = []
+    for i in range(6):
+        t = run_trial(pivoted, i)
+        assert t.meta["pivoted"] <= t.meta["pushed"]
+        if t.meta["pivoted"]:
+            up = Rotation.from_quat(np.roll(t.arrays["state"][3:], -1)).apply([0, 0, 1])
+            tilts.append(np.degrees(np.arccos(abs(up[2]))))
+    assert len(tilts) >= 3 and sum(t > 80.0 for t in tilts) >= len(tilts) // 2
+    plain = CollectConfig(kind="grasp", grasps_per_state=1, **base)
+    assert plain.pivot_share == 0.0
+    assert not any(run_trial(plain, i).meta["pivoted"] for i in range(3))
+    with pytest.raises(ValueError, match="pivot_share must be in"):
+        CollectConfig(kind="grasp", pivot_share=1.5)

@@ -39,11 +39,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
-from preafford.sim import grasp, observe, place, push
+from preafford.sim import grasp, observe, pivot, place, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
 from preafford.sim.primitives import grasp_start_free, place_near_random_feature
-from preafford.sim.sampling import axis_grasps, sample_grasp, sample_push
-from preafford.sim.state import Grasp, ObjectState, Push, euler_of
+from preafford.sim.sampling import axis_grasps, pivot_contact, sample_grasp, sample_push
+from preafford.sim.state import Grasp, ObjectState, Pivot, Push, euler_of
 
 Kind = Literal["grasp", "pregrasp"]
 KINDS: tuple[str, ...] = ("grasp", "pregrasp")
@@ -109,6 +109,11 @@ class CollectConfig:
     #: is wrong. Empty: no model, the mixture only.
     proposal_model: str = ""
     proposal_grasps: int = 4
+    #: Grasp trials pushed against a wall: share then stood up by the wall pivot (an
+    #: extension primitive, see primitives.pivot) with its scripted contact, so that the
+    #: grasp module knows standing objects before a pivot is learned with its c2_hat.
+    #: 0: the paper's pushes only.
+    pivot_share: float = 0.0
     #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
     feature_share: float = 0.3
     #: Pre-grasp placement: distance range (m) of the object from the feature.
@@ -153,6 +158,7 @@ class CollectConfig:
             "axis_share",
             "vertical_share",
             "feature_share",
+            "pivot_share",
             "target_success_share",
         ):
             v = getattr(self, name)
@@ -194,7 +200,7 @@ class CollectConfig:
 
 #: CollectConfig fields added after datasets were first written, with their defaults: a
 #: dataset whose stored config lacks them resumes as if they were at these values.
-ADDED_FIELDS = ("proposal_model", "proposal_grasps")
+ADDED_FIELDS = ("proposal_model", "proposal_grasps", "pivot_share")
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
 
@@ -265,6 +271,21 @@ def _feature_push(
     length = float(np.clip(length, 0.02, 0.45))
     top = np.asarray(state.position) + np.array([0.0, 0.0, obj.extents[2] / 2])
     return Push(tuple(map(float, top)), tuple(map(float, u * length)))
+
+
+def _wall_pivot(scene: SceneSpec, obj: ObjectSpec, state: ObjectState) -> tuple[ObjectState, bool]:
+    """Stand an object lying against its nearest feature, a wall, with the scripted pivot;
+    (state, whether it pivoted). Any other feature, an object too thin to press, or an
+    unsafe pivot leaves the state as it was."""
+    feature, _, direction = scene.nearest_feature(state.position)
+    if feature.kind != "wall":
+        return state, False
+    toward = (float(direction[0]), float(direction[1]))
+    try:
+        after, out = pivot(scene, obj, state, Pivot(pivot_contact(obj, state, toward), toward))
+    except ValueError:
+        return state, False
+    return (after, True) if out.safe else (state, False)
 
 
 def _draw_setup(cfg: CollectConfig, rng: np.random.Generator):
@@ -404,11 +425,14 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
         long_axis = int(np.argmax(obj.extents[:2]))  # 0: object x, 1: object y
         yaw = math.atan2(ay, ax) - long_axis * math.pi / 2 + rng.normal(0.0, PREP_ANGLE_STD)
     state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=near, yaw=yaw)
-    pushed = False
+    pushed = pivoted = False
     if will_push:
         pushed_state, out = push(scene, obj, state, _feature_push(scene, obj, state, rng))
         if out.safe:
             state, pushed = pushed_state, True
+    # Drawn only when enabled, so that datasets written before pivot_share keep their trials.
+    if pushed and cfg.pivot_share > 0 and rng.uniform() < cfg.pivot_share:
+        state, pivoted = _wall_pivot(scene, obj, state)
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
     drawn: list[tuple[str, int, Grasp, float | None]] = []
     if cfg.proposal_model:
@@ -447,6 +471,7 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
     meta.update(
         near=near or "",
         pushed=pushed,
+        pivoted=pivoted,
         aligned=yaw is not None,
         grasps=grasps,
         successes=successes,

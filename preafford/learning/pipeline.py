@@ -51,6 +51,9 @@ class PipelineConfig:
     onpolicy_lr: float = 5e-4
     #: Points stored per observation (training resolution).
     n_points: int = 2048
+    #: CollectConfig.pivot_share of the grasp trials (standing states from the wall pivot,
+    #: an extension; 0: the paper's pushes only).
+    grasp_pivot_share: float = 0.0
     relay: RelayConfig = field(default_factory=RelayConfig)
     seed: int = 0
 
@@ -93,6 +96,9 @@ CPU_FRAME = "canonical"
 CPU_VALUE_LOSS = "mse"
 #: The CPU presets' relay: unsafe pushes ranked below useless ones, successes verified.
 CPU_RELAY = RelayConfig(verify_successes=True)
+#: The CPU presets' share of wall grasp states stood up by the pivot (see
+#: CollectConfig.pivot_share).
+CPU_PIVOT_SHARE = 0.5
 #: The paper's heads: one hidden layer of 128, the world-aligned frame, the L1 critic
 #: (the grasp critic is a BCE classifier either way).
 PAPER_HEADS = (1, 128, "world", "l1")
@@ -135,6 +141,7 @@ PRESETS: dict[str, PipelineConfig] = {
             "push", 800, 200, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
         ),
         relay=CPU_RELAY,
+        grasp_pivot_share=CPU_PIVOT_SHARE,
         onpolicy_trials=800,
         onpolicy_steps=(600, 150, 200),
     ),
@@ -147,6 +154,7 @@ PRESETS: dict[str, PipelineConfig] = {
             "push", 3000, 600, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
         ),
         relay=CPU_RELAY,
+        grasp_pivot_share=CPU_PIVOT_SHARE,
         onpolicy_trials=2000,
         onpolicy_steps=(1500, 300, 400),
     ),
@@ -191,7 +199,9 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         timings[name] = round(time.perf_counter() - t, 1)
         return result
 
-    gcfg = CollectConfig(kind="grasp", seed=cfg.seed, n_points=cfg.n_points)
+    gcfg = CollectConfig(
+        kind="grasp", seed=cfg.seed, n_points=cfg.n_points, pivot_share=cfg.grasp_pivot_share
+    )
     pcfg = CollectConfig(kind="pregrasp", seed=cfg.seed, n_points=cfg.n_points)
     stage(
         "collect_grasp",
