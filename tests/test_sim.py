@@ -233,23 +233,3 @@ def test_swept_gripper_volume_sees_a_table_under_the_fingertips():
     above = np.array([[0.0, 0.0, cfg.finger_length - cfg.tip_z + cfg.palm_size[2] + 0.05]])
     assert swept_hits(cfg, above, side, np.zeros((1, 3)), 0.08)[0] == 1
     assert swept_hits(cfg, above, side, np.zeros((1, 3)), 0.0)[0] == 0
-
-
-def test_axis_grasps_close_on_the_material_of_a_brimmed_object():
-    """A brim + crown: the grasp at the brim's end lies on the brim (within the brim's
-    thickness of the mesh), not in the air at the middle of the bounding box."""
-    brim = trimesh.creation.box((0.26, 0.16, 0.006))
-    brim.apply_translation((0.0, 0.0, 0.003))
-    crown = trimesh.creation.box((0.10, 0.10, 0.09))
-    crown.apply_translation((0.0, 0.0, 0.051))
-    obj = object_from_parts([brim, crown], category="hat", name="brimmed", density=300.0, hard=True)
-    state = ObjectState((0.0, 0.0, 0.75 + obj.extents[2] / 2))
-    mesh = obj.trimesh()
-    mesh.apply_translation(state.position)
-    grasps = axis_grasps(obj, state)
-    assert len(grasps) == 12
-    dist = np.abs(trimesh.proximity.signed_distance(mesh, [g.contact for g in grasps]))
-    # Every column at the ends holds brim only: each grasp point is inside the brim.
-    assert np.all(dist <= 0.0031)
-    bottom = 0.75
-    assert all(bottom < g.contact[2] < bottom + 0.006 for g in grasps)

@@ -96,9 +96,6 @@ CPU_FRAME = "canonical"
 CPU_VALUE_LOSS = "mse"
 #: The CPU presets' relay: unsafe pushes ranked below useless ones, successes verified.
 CPU_RELAY = RelayConfig(verify_successes=True)
-#: The CPU presets' share of wall grasp states stood up by the pivot (see
-#: CollectConfig.pivot_share).
-CPU_PIVOT_SHARE = 0.5
 #: The paper's heads: one hidden layer of 128, the world-aligned frame, the L1 critic
 #: (the grasp critic is a BCE classifier either way).
 PAPER_HEADS = (1, 128, "world", "l1")
@@ -141,7 +138,6 @@ PRESETS: dict[str, PipelineConfig] = {
             "push", 800, 200, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
         ),
         relay=CPU_RELAY,
-        grasp_pivot_share=CPU_PIVOT_SHARE,
         onpolicy_trials=800,
         onpolicy_steps=(600, 150, 200),
     ),
@@ -154,7 +150,6 @@ PRESETS: dict[str, PipelineConfig] = {
             "push", 3000, 600, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
         ),
         relay=CPU_RELAY,
-        grasp_pivot_share=CPU_PIVOT_SHARE,
         onpolicy_trials=2000,
         onpolicy_steps=(1500, 300, 400),
     ),

@@ -120,31 +120,21 @@ def axis_grasps(
 
     These are the grasps a flat object offers once part of it overhangs or is raised;
     ``inset`` (m) is how far inside the end the grasp point lies, ``lateral`` the offsets
-    across the end as fractions of its half width. Along the thin axis the grasp point is
-    the middle of the material found there (a hat's brim, not the air beside its crown),
-    or the box's middle where the line misses the object (the grasp snaps to the nearest
-    surface point when executed from an observation).
+    across the end as fractions of its half width.
     """
     from scipy.spatial.transform import Rotation
 
     rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
     center = np.asarray(state.position)
-    lo, hi = obj.vertices.min(0), obj.vertices.max(0)
-    ext, mid_box = hi - lo, (hi + lo) / 2
+    ext = obj.extents
     thin, mid, long_ = np.argsort(ext)
     axes = np.eye(3)
-    mesh = obj.trimesh()
     out: list[Grasp] = []
     for along, across in ((long_, mid), (mid, long_)):
         for sign in (1.0, -1.0):
             end = axes[along] * sign
             for frac in lateral:
-                local = (
-                    mid_box + end * (ext[along] / 2 - inset) + axes[across] * frac * ext[across] / 2
-                )
-                depth = _material_middle(mesh, local, axes[thin], float(ext[thin]))
-                if depth is not None:
-                    local = local + axes[thin] * (depth - float(local @ axes[thin]))
+                local = end * (ext[along] / 2 - inset) + axes[across] * frac * ext[across] / 2
                 out.append(
                     Grasp(
                         tuple(map(float, rot.apply(local) + center)),
@@ -152,19 +142,6 @@ def axis_grasps(
                     )
                 )
     return out
-
-
-def _material_middle(
-    mesh: trimesh.Trimesh, point: np.ndarray, axis: np.ndarray, span: float
-) -> float | None:
-    """The coordinate along ``axis`` of the middle of the first stretch of material on the
-    line through ``point`` along ``axis`` (object frame); None when the line misses."""
-    start = point - axis * (span + 1.0)
-    hits, _, _ = mesh.ray.intersects_location(start[None], axis[None])
-    if len(hits) == 0:
-        return None
-    t = np.sort(hits @ axis)
-    return float((t[0] + t[1]) / 2) if len(t) > 1 else float(t[0])
 
 
 def _direction_angle(rng: np.random.Generator, toward: np.ndarray | None, std: float) -> float:
