@@ -262,3 +262,26 @@ def test_wall_grasp_states_stood_up_by_the_pivot():
     assert not any(run_trial(plain, i).meta["pivoted"] for i in range(3))
     with pytest.raises(ValueError, match="pivot_share must be in"):
         CollectConfig(kind="grasp", pivot_share=1.5)
+
+
+def test_a_dataset_refuses_to_resume_under_other_physics(tmp_path, monkeypatch):
+    """The manifest records the SimConfig: resuming with another (here a stronger squeeze)
+    names the field and refuses; a manifest from before the record resumes."""
+    from dataclasses import replace
+
+    cfg = CollectConfig(kind="grasp", grasps_per_state=1, **SMALL)
+    collect(cfg, tmp_path / "d", 1, workers=1, progress=False)
+    manifest = tmp_path / "d" / "dataset.json"
+    assert json.loads(manifest.read_text())["sim"]["gripper"]["finger_force_limit"] == 40.0
+    sim = collect_mod.DEFAULT_SIM
+    stronger = replace(sim, gripper=replace(sim.gripper, finger_force_limit=70.0))
+    monkeypatch.setattr(collect_mod, "DEFAULT_SIM", stronger)
+    with pytest.raises(DatasetError, match=r"other physics \(gripper.finger_force_limit 40.0"):
+        collect(cfg, tmp_path / "d", 2, workers=1, progress=False)
+    assert len(TrialStore(tmp_path / "d")) == 1  # nothing was added
+    record = json.loads(manifest.read_text())
+    del record["sim"]
+    manifest.write_text(json.dumps(record))
+    monkeypatch.setattr(collect_mod, "DEFAULT_SIM", sim)
+    report = collect(cfg, tmp_path / "d", 2, workers=1, progress=False)
+    assert (report.already_done, report.collected) == (1, 1)

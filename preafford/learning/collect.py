@@ -38,6 +38,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from preafford.config import DEFAULT_SIM
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
 from preafford.sim import grasp, observe, pivot, place, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
@@ -711,7 +712,7 @@ def collect(
             raise ValueError(f"proposal model {cfg.proposal_model!r}: {exc}") from exc
     workers = workers or os.cpu_count() or 1
     out = Path(out)
-    init_dataset(out, cfg.kind, cfg.to_dict(), ADDED_DEFAULTS)
+    init_dataset(out, cfg.kind, cfg.to_dict(), ADDED_DEFAULTS, sim=asdict(DEFAULT_SIM))
     wanted = list(range(start, start + trials))
     todo = missing_indices(out, wanted)
     # Shards are aligned to multiples of shard_size so reruns fill the same slots.

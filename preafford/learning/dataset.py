@@ -65,16 +65,24 @@ def _parse(path: Path) -> ShardInfo | None:
         return None
 
 
-def init_dataset(root: Path, kind: str, config: dict, defaults: dict | None = None) -> None:
+def init_dataset(
+    root: Path, kind: str, config: dict, defaults: dict | None = None, sim: dict | None = None
+) -> None:
     """Create ``root`` for a collection, or check an existing one was made the same way.
 
     ``defaults``: values of config fields added after a dataset may have been written; a
     stored config without such a field counts as having its default (so a dataset from
-    before the field existed resumes when the field is left at its default)."""
+    before the field existed resumes when the field is left at its default).
+    ``sim``: the physics (SimConfig as a dict) the trials run with; a dataset recorded
+    with other physics refuses to resume (one written before physics were recorded is
+    accepted as it is)."""
     root.mkdir(parents=True, exist_ok=True)
     manifest = root / MANIFEST
     config = json.loads(json.dumps(config))  # tuples -> lists, as read back from disk
+    sim = None if sim is None else json.loads(json.dumps(sim))
     record = {"format": FORMAT_VERSION, "kind": kind, "config": config}
+    if sim is not None:
+        record["sim"] = sim
     if manifest.exists():
         old = read_manifest(root)
         added = json.loads(json.dumps(defaults or {}))
@@ -84,11 +92,27 @@ def init_dataset(root: Path, kind: str, config: dict, defaults: dict | None = No
                 f"{root} holds a {old['kind']} dataset collected with a different configuration; "
                 "use a new --out directory (or the same options as before to resume)"
             )
+        if sim is not None and old.get("sim") is not None and old["sim"] != sim:
+            changed = ", ".join(f"{k} {a} != {b}" for k, a, b in _differences(old["sim"], sim)[:5])
+            raise DatasetError(
+                f"{root} was collected with other physics ({changed}; stored != now); "
+                "use a new --out directory or the stored SimConfig to resume"
+            )
         return
     tmp = manifest.with_suffix(f".tmp-{os.getpid()}")
     tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
     os.replace(tmp, manifest)
     (root / SHARDS).mkdir(exist_ok=True)
+
+
+def _differences(a, b, prefix: str = "") -> list[tuple[str, object, object]]:
+    """Leaf paths (dotted) where two nested dicts differ, with both values."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [(prefix.rstrip("."), a, b)]
 
 
 def read_manifest(root: Path) -> dict:
@@ -223,11 +247,15 @@ def merge(sources: list[Path], dest: Path) -> int:
     records = [read_manifest(s) for s in sources]
     first = records[0]
     for s, r in zip(sources, records, strict=True):
-        if (r["kind"], r["config"]) != (first["kind"], first["config"]):
+        if (r["kind"], r["config"], r.get("sim")) != (
+            first["kind"],
+            first["config"],
+            first.get("sim"),
+        ):
             raise DatasetError(
-                f"{s} was collected with a different configuration than {sources[0]}"
+                f"{s} was collected with a different configuration or physics than {sources[0]}"
             )
-    init_dataset(dest, first["kind"], first["config"])
+    init_dataset(dest, first["kind"], first["config"], sim=first.get("sim"))
     existing = list_shards(dest)
     taken = set()
     for s in existing:
