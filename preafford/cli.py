@@ -303,6 +303,8 @@ def evaluate(
         raise typer.Exit(2) from None
     typer.echo("Table II: grasp success after pre-grasping (%)\n")
     typer.echo(report["markdown2"])
+    typer.echo("\nHow the episodes ended (train / test, all scenes)\n")
+    typer.echo(report["markdown_endings"])
     if "markdown3" in report:
         typer.echo("\nTable III: pre-grasping and success rates in multi (%)\n")
         typer.echo(report["markdown3"])

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from preafford.geometry import SCENES, SPLITS
+from preafford.sim.primitives import GRASP_CAUSES
 
 SETTING_LABELS = {
     "no_pregrasp": "W/o pre-grasping",
@@ -43,6 +44,19 @@ EVAL_SHAPE_OFFSET = 100
 #: Distance range (m) of the object from the chosen feature.
 EVAL_DISTANCE = (0.02, 0.20)
 THETA_SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+#: How an episode ended (``trials.jsonl`` "ended", counted per cell): the grasp lifted the
+#: object; a push was unsafe (the object fell, the gripper pressed the scene, the push
+#: started in collision, the simulation blew up; the episode stops there); or the final
+#: grasp failed, by ``GraspOutcome.cause``; "error": the episode raised.
+ENDINGS = (
+    "success",
+    "fell_off",
+    "push_collision",
+    "push_start_collides",
+    "push_blew_up",
+    *(f"grasp_{c}" for c in GRASP_CAUSES),
+    "error",
+)
 Z95 = 1.959963984540054
 
 
@@ -139,6 +153,23 @@ def _object_for(spec: TrialSpec, seed: int):
     return make_object(spec.category, EVAL_SHAPE_OFFSET + spec.k + 1000 * seed)
 
 
+def ending(run) -> str:
+    """How a :class:`preafford.policy.Run` ended, as one of ENDINGS."""
+    if run.final is None:
+        flags = run.steps[-1].outcome.flags
+        for name, flag in (
+            ("fell_off", flags.fell_off),
+            ("push_collision", flags.gripper_collision),
+            ("push_start_collides", flags.start_in_collision),
+        ):
+            if flag:
+                return name
+        return "push_blew_up"
+    if run.final.success:
+        return "success"
+    return f"grasp_{run.final.cause or 'no_lift'}"
+
+
 def run_trial(spec: TrialSpec, seed: int) -> dict:
     """One episode with the worker's policy; never raises (errors are recorded)."""
     from preafford.geometry import make_scene
@@ -152,12 +183,16 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
         policy = _POLICY.baseline(spec.setting).with_config(theta_g=spec.theta_g)
         run = policy.run(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)))
         pushes = sum(1 for s in run.steps if type(s.action).__name__ == "Push")
+        # c2_hat of every observation planned on (the first is the necessity check's).
+        c2 = [s.c2_before for s in run.steps]
         return {
             "key": spec.key,
             "success": run.success,
             "pregrasped": run.pregrasped,
             "pushes": pushes,
-            "c2_first": run.steps[0].c2_before if run.steps else None,
+            "c2_first": c2[0] if c2 else None,
+            "c2": [round(float(v), 4) for v in c2],
+            "ended": ending(run),
             "error": "",
         }
     except Exception as exc:  # noqa: BLE001 - counted as a failed, flagged trial
@@ -167,6 +202,8 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
             "pregrasped": False,
             "pushes": 0,
             "c2_first": None,
+            "c2": [],
+            "ended": "error",
             "error": f"{type(exc).__name__}: {exc}"[:300],
         }
 
@@ -239,6 +276,15 @@ def run_specs(
 # ---------------------------------------------------------------------------- tables
 
 
+def _endings(results: list[dict]) -> dict[str, int]:
+    """Counts per ENDINGS value (results from before the field: "unknown")."""
+    counts = dict.fromkeys(ENDINGS, 0)
+    for r in results:
+        e = r.get("ended", "error" if r.get("error") else "unknown")
+        counts[e] = counts.get(e, 0) + 1
+    return counts
+
+
 def _cell(results: list[dict]) -> dict:
     n = len(results)
     s = sum(bool(r["success"]) for r in results)
@@ -248,6 +294,7 @@ def _cell(results: list[dict]) -> dict:
         "rate": s / n if n else 0.0,
         "ci95": wilson(s, n),
         "errors": sum(bool(r.get("error")) for r in results),
+        "ended": _endings(results),
     }
 
 
@@ -346,6 +393,37 @@ def markdown_table3(t3: dict) -> str:
     return "\n".join(lines)
 
 
+def markdown_endings(t2: dict) -> str:
+    """How the episodes of each setting ended, pooled over scenes (counts; train / test)."""
+    used = [
+        e
+        for e in ENDINGS
+        if any(
+            t2[st][sp]["avg"]["ended"].get(e, 0)
+            for st in t2
+            for sp in t2[st]
+            if "ended" in t2[st][sp]["avg"]
+        )
+    ]
+    lines = [
+        "| Setting | " + " | ".join(used) + " |",
+        "|---|" + "---|" * len(used),
+    ]
+    for setting, label in SETTING_LABELS.items():
+        if setting not in t2:
+            continue
+        cells = []
+        for e in used:
+            parts = [
+                str(t2[setting][sp]["avg"].get("ended", {}).get(e, 0))
+                for sp in ("train", "test")
+                if sp in t2[setting]
+            ]
+            cells.append(" / ".join(parts))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def object_dir_categories(root: Path) -> list[tuple[str, str, str, str]]:
     """(split, hardness, category, file) for every mesh under ROOT/<category>/."""
     out = []
@@ -402,7 +480,11 @@ def evaluate(
     t2 = table2(specs, results[: len(specs)])
     out = Path(out)
     (out / "table2.json").write_text(json.dumps(t2, indent=2))
-    report = {"table2": t2, "markdown2": markdown_table2(t2, scenes)}
+    report = {
+        "table2": t2,
+        "markdown2": markdown_table2(t2, scenes),
+        "markdown_endings": markdown_endings(t2),
+    }
     if t3_specs:
         t3 = table3(t3_specs, results[len(specs) :])
         (out / "table3.json").write_text(json.dumps(t3, indent=2))

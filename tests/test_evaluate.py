@@ -5,11 +5,13 @@ import json
 import pytest
 from conftest import TINY_BACKBONE
 
-from preafford.evaluate import SETTING_LABELS, evaluate, wilson
+from preafford.evaluate import ENDINGS, SETTING_LABELS, evaluate, wilson
 from preafford.learning.networks import Module, ModuleConfig
 from preafford.policy import PolicyConfig, PreAffordPolicy
 
 TINY = TINY_BACKBONE
+#: Endings where an unsafe push stopped the episode (no grasp step).
+PUSH_ENDING_PREFIXES = ("fell_off", "push_")
 
 
 def test_wilson_interval_contains_the_rate_and_narrows():
@@ -57,6 +59,12 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
                 lo, hi = cell["ci95"]
                 assert lo <= cell["rate"] <= hi
                 assert cell["errors"] == 0
+                # Every episode ended one way; the successes are the "success" endings.
+                ended = cell["ended"]
+                assert set(ended) == set(ENDINGS)
+                assert sum(ended.values()) == cell["trials"]
+                assert ended["success"] == cell["success"]
+                assert ended["error"] == 0
     t3 = json.loads((out / "table3.json").read_text())
     for split in ("train", "test"):
         for g in ("G", "U"):
@@ -65,6 +73,14 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
     # The policy that never pre-grasps never pushes.
     lines = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
     assert all(r["pushes"] == 0 for r in lines if '"setting": "no_pregrasp"' in r["key"])
+    # An episode is judged on the grasp it ended with, or stopped by an unsafe push.
+    for r in lines:
+        assert len(r["c2"]) == r["pushes"] + (not r["ended"].startswith(PUSH_ENDING_PREFIXES))
+        assert all(0.0 <= c <= 1.0 for c in r["c2"])
+        assert r["success"] == (r["ended"] == "success")
+        if '"setting": "no_pregrasp"' in r["key"]:
+            assert r["ended"] == "success" or r["ended"].startswith("grasp_")
+    assert "| Ours |" in report["markdown_endings"]
     assert "| Ours |" in report["markdown2"]
     # Resuming runs nothing new and gives the same tables.
     n = len(lines)

@@ -71,7 +71,10 @@ def test_central_push_moves_the_object_by_the_displacement(edge_scene, tablet):
 def test_flat_slab_in_the_open_cannot_be_grasped(edge_scene, tablet):
     state = resting(tablet)
     top = (0.0, 0.0, 0.75 + tablet.extents[2])
-    assert not grasp(edge_scene, tablet, state, Grasp(top, (math.pi, 0.0, 0.0))).success
+    out = grasp(edge_scene, tablet, state, Grasp(top, (math.pi, 0.0, 0.0)))
+    assert not out.success
+    # The chamfered fingertips slide over the slab: it is not lifted.
+    assert out.cause == "no_lift" and out.lift < 0.01, out.reason
     assert not best_axis_grasp(edge_scene, tablet, state)
 
 
@@ -99,7 +102,7 @@ def test_start_pose_in_collision_is_flagged_and_nothing_moves(edge_scene, tablet
     # An end grasp closing across the thickness puts the lower finger inside the table.
     out = grasp(edge_scene, tablet, state, axis_grasps(tablet, state)[1])
     assert out.flags.start_in_collision
-    assert not out.success
+    assert not out.success and out.cause == "pose_collides"
     assert np.allclose(out.state_after.position, state.position, atol=1e-4)
 
 
@@ -110,7 +113,7 @@ def test_blow_up_is_reported_and_never_a_success(edge_scene, tablet):
     grasps = axis_grasps(tablet, state)
     out = grasp(edge_scene, tablet, state, grasps[0], cfg=cfg)
     assert out.flags.blew_up or out.flags.start_in_collision
-    assert not out.success
+    assert not out.success and out.cause in ("blew_up", "pose_collides")
 
 
 @pytest.mark.parametrize(

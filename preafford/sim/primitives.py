@@ -145,9 +145,15 @@ class GraspOutcome:
     trajectory: Trajectory
     sim_time: float
     reason: str = ""  # why it failed, in words
+    #: why it failed, as one of GRASP_CAUSES ("" on success): for counting failures
+    cause: str = ""
 
     def to_dict(self) -> dict:
         return _outcome_dict(self)
+
+
+#: GraspOutcome.cause values, in the order the checks run.
+GRASP_CAUSES = ("pose_collides", "blew_up", "no_lift", "turned", "slipped")
 
 
 @dataclass
@@ -771,12 +777,12 @@ def grasp(
     runner = _Runner(world, cfg)
     z0 = float(world.object_pose().p[2])
     blocked = False
-    reason = ""
+    reason = cause = ""
     lift = rot = slip = 0.0
     success = False
     if _start_collides(world, runner, gc.start_penetration):
         runner.flags.start_in_collision = True
-        reason = "the pre-grasp pose collides with the scene or the object"
+        reason, cause = "the pre-grasp pose collides with the scene or the object", "pose_collides"
     else:
         deepest = pos + approach * gc.dive
         reached = runner.move(
@@ -798,13 +804,14 @@ def grasp(
         slip = float(np.linalg.norm(np.asarray(rel1.p, float) - np.asarray(rel0.p, float)))
         if runner.flags.blew_up or world.blew_up():
             runner.flags.blew_up = True
-            reason = "the simulation blew up"
+            reason, cause = "the simulation blew up", "blew_up"
         elif lift <= gc.theta_v:
             reason = f"object rose {lift * 1000:.0f} mm (needs > {gc.theta_v * 1000:.0f} mm)"
+            cause = "no_lift"
         elif rot >= gc.theta_r:
-            reason = f"object turned {math.degrees(rot):.0f} deg in the hand"
+            reason, cause = f"object turned {math.degrees(rot):.0f} deg in the hand", "turned"
         elif slip >= gc.max_slip:
-            reason = f"object slipped {slip * 1000:.0f} mm in the hand"
+            reason, cause = f"object slipped {slip * 1000:.0f} mm in the hand", "slipped"
         else:
             success = True
     runner.finish()
@@ -821,6 +828,7 @@ def grasp(
         trajectory=runner.traj,
         sim_time=world.time,
         reason=reason,
+        cause=cause,
     )
 
 
