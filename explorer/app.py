@@ -46,6 +46,7 @@ from preafford.config import DEFAULT_SIM
 from preafford.geometry import SCENES
 from preafford.record import PARK_Z, heatmap_colors
 from preafford.sim import GraspOutcome, PushOutcome
+from preafford.sim.screen import HAZARD_TEXT
 
 __all__ = ["HEATMAPS", "ExplorerApp", "make_server"]
 
@@ -747,6 +748,10 @@ class ExplorerApp:
         if view.push_vector is not None:
             length = math.hypot(*view.push_vector)
             text += f"\n\npush {length:.3f} m ({view.push_source}); drag the handle to change it"
+            if view.push_hazard:
+                text += f"\n\n**screen: unsafe**: {HAZARD_TEXT[view.push_hazard]}"
+            elif view.push_hazard == "":
+                text += "\n\nscreen: clear"
         return text
 
     @staticmethod

@@ -39,6 +39,7 @@ from preafford.policy import AffordanceMaps, PreAffordPolicy, RunStep, ScoredGra
 from preafford.record import RecordingError, Session, SessionRecorder
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, place, push
 from preafford.sim.camera import Observation
+from preafford.sim.screen import push_hazard
 from preafford.sim.state import finite_vector
 
 __all__ = [
@@ -166,6 +167,9 @@ class WorldView:
     selection: Selection | None
     push_vector: tuple[float, float] | None
     push_source: str
+    #: What the observation shows would make the current push unsafe (one of
+    #: preafford.sim.screen.HAZARDS), "" for none, None with no push or no observation.
+    push_hazard: str | None
     terminal: str
     history: tuple[HistoryEntry, ...]
     recording: Path | None
@@ -479,10 +483,16 @@ class Controller:
                 "click on the object to choose the contact point"
             )
         proposals = tuple(self.policy.push_proposals_at(frame.obs, index))
+        if self.policy.config.push_screen:  # mark them all; the best clear one is adopted
+            for p in proposals:
+                p.hazard = push_hazard(
+                    frame.obs.points, frame.obs.is_object, p.contact, p.displacement
+                )
         point = tuple(float(v) for v in frame.obs.points[index])
         self._selection = Selection(index, point, proposals)  # type: ignore[arg-type]
-        if proposals and math.hypot(*proposals[0].displacement) >= MIN_PUSH_LENGTH:
-            self._adopt(proposals[0])
+        first = next((p for p in proposals if not p.hazard), proposals[0] if proposals else None)
+        if first is not None and math.hypot(*first.displacement) >= MIN_PUSH_LENGTH:
+            self._adopt(first)
         return self._changed()
 
     def _adopt(self, proposal: ScoredPush) -> None:
@@ -804,6 +814,11 @@ class Controller:
                 f"after step {s.index}: {s.type} ({s.source})" for s in self._session.steps
             )
             browse = BrowseInfo(self._session.path, labels, self._browse_position)
+        hazard = None
+        if self._selection is not None and self._push_vector is not None and top.obs is not None:
+            hazard = push_hazard(
+                top.obs.points, top.obs.is_object, self._selection.point, self._push_vector
+            )
         return WorldView(
             version=self._version,
             world_id=self._world_id,
@@ -824,6 +839,7 @@ class Controller:
             selection=self._selection,
             push_vector=self._push_vector,
             push_source=self._push_source,
+            push_hazard=hazard,
             terminal=top.terminal,
             history=tuple(copy.copy(self._history)),
             recording=self._recorder.path if self._recorder is not None else None,

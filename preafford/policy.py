@@ -39,6 +39,7 @@ from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, g
 from preafford.sim.camera import CameraConfig, Observation, network_frame
 from preafford.sim.gripper import swept_hits
 from preafford.sim.sampling import PUSH_LENGTH_MEAN, PUSH_LENGTH_RANGE, PUSH_LENGTH_STD
+from preafford.sim.screen import push_hazard
 
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
@@ -82,6 +83,12 @@ class PolicyConfig:
     #: point (e.g. approaching a flat object's end face with a finger inside the table),
     #: and maximising over proposals finds exactly where it over-scores.
     collision_check: bool = True
+    #: Screen pushes on the observation before executing them (preafford.sim.screen, not
+    #: in the paper): in C1 order, the first push whose start pose or sliding path hits
+    #: observed points, or which would carry the object past the support seen around it,
+    #: is passed over for the next; with no clear push left the object is grasped.
+    #: Applies to every setting (the baselines' pushes too).
+    push_screen: bool = True
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -121,6 +128,9 @@ class ScoredPush:
     contact: tuple[float, float, float]
     displacement: tuple[float, float]
     score: float  # C1
+    #: What the observation shows would make the push unsafe (one of
+    #: preafford.sim.screen.HAZARDS), "" when screened and clear, None when not screened.
+    hazard: str | None = None
 
     @property
     def action(self) -> Push:
@@ -143,7 +153,8 @@ class ScoredGrasp:
 class Plan:
     """What the policy would do with one observation."""
 
-    #: "grasp" (c2_hat >= theta_g, or no push expected to gain min_push_gain) or "pregrasp"
+    #: "grasp" (c2_hat >= theta_g, no push expected to gain min_push_gain, or every push
+    #: screened hazardous) or "pregrasp"
     verdict: str
     c2_hat: float
     theta_g: float
@@ -448,9 +459,13 @@ class PreAffordPolicy:
         grasps = self.grasp_proposals(obs, maps)
         c2_hat = float(np.mean([g.score for g in grasps]))
         pushes = [] if c2_hat >= self.config.theta_g else self.choose_pushes(obs, maps)
+        if pushes and self.config.push_screen:
+            pushes = self.screen_pushes(obs, pushes)
         gain = self.config.min_push_gain
         # Pushes without a C1 score (the random-direction baseline) are never vetoed.
         vetoed = gain is not None and bool(pushes) and pushes[0].score < gain
+        # Every push would end unsafely (screened): grasp instead.
+        vetoed = vetoed or (bool(pushes) and bool(pushes[0].hazard))
         push_now = bool(pushes) and not vetoed
         return Plan(
             "pregrasp" if push_now else "grasp",
@@ -462,6 +477,18 @@ class PreAffordPolicy:
             pushes,
             grasps,
         )
+
+    def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
+        """Screen ``pushes`` (best first) in order until one is clear; return them with
+        that one first and the hazardous ones it passed over last (``hazard`` set on
+        every screened push)."""
+        hazardous = []
+        for j, p in enumerate(pushes):
+            p.hazard = push_hazard(obs.points, obs.is_object, p.contact, p.displacement)
+            if not p.hazard:
+                return [*pushes[j:], *hazardous]
+            hazardous.append(p)
+        return hazardous
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         """Top n1 points by A1, m1 proposals each, best by C1 first."""

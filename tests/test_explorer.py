@@ -118,9 +118,15 @@ def test_click_ray_selects_the_front_object_point_and_its_proposals(ctl, policy)
     assert len(scores) == policy.config.pregrasp_proposals
     assert scores == sorted(scores, reverse=True)
     assert all(p.point_index == sel.index for p in sel.proposals)
-    # The push vector starts as the best proposal (when it is long enough to run).
+    # Every proposal is screened; the push vector starts as the best clear one (when it is
+    # long enough to run), and the view screens whatever vector is current.
+    assert all(p.hazard is not None for p in sel.proposals)
     if view.push_vector is not None:
         assert view.push_source == "proposal"
+        first = next((p for p in sel.proposals if not p.hazard), sel.proposals[0])
+        assert view.push_vector == pytest.approx(first.displacement)
+        assert view.push_hazard == first.hazard
+        assert ("screen: clear" in ExplorerApp._selection_text(view)) == (first.hazard == "")
 
 
 def test_click_on_the_environment_or_on_nothing_explains_itself(ctl):
@@ -207,7 +213,10 @@ def test_a_push_off_the_table_is_allowed_and_flagged(policy, tmp_path):
         k = int(obs.object_indices[np.argmin(pts[:, :2] @ u)])
         c.select_index(k)
         to_edge = float(edge.signed_distance(pts[:, :2]).max())  # the object's far side
-        c.set_push_vector(*(min(MAX_PUSH_LENGTH, to_edge + OVER_THE_EDGE) * u))
+        view = c.set_push_vector(*(min(MAX_PUSH_LENGTH, to_edge + OVER_THE_EDGE) * u))
+        # The screen foresees the fall and says so; the push is still the user's to run.
+        assert view.push_hazard == "falls"
+        assert "screen: unsafe" in ExplorerApp._selection_text(view)
         result = c.push()
         assert "fell_off" in result.flags
         assert "fell off" in c.view().terminal

@@ -342,6 +342,23 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, gras
     assert rand.plan(obs).verdict == "pregrasp"
     with pytest.raises(ValueError, match="min_push_gain must be a finite number"):
         PolicyConfig(min_push_gain=float("nan"))
+    # Push screening: hazardous pushes are passed over (screened in the order given) and
+    # moved last; the first clear one leads. 1.2 m towards the edge ends past it.
+    from preafford.policy import ScoredPush
+
+    c = tuple(map(float, obs.points[obs.is_object][0]))
+    a = np.asarray(scene.feature("edge").approach)
+    off, back = (
+        ScoredPush(0, c, (1.2 * a[0], 1.2 * a[1]), 1.0),
+        ScoredPush(0, c, (-0.05 * a[0], -0.05 * a[1]), 0.5),
+    )
+    assert loaded.screen_pushes(obs, [off, back]) == [back, off]
+    assert (off.hazard, back.hazard) == ("falls", "")
+    planned = never.plan(obs)
+    chosen = planned.push_proposals[0]
+    assert planned.action == chosen.action and chosen.hazard == ""
+    unscreened = never.with_config(push_screen=False).plan(obs)
+    assert all(p.hazard is None for p in unscreened.push_proposals)
 
 
 def test_examples_with_different_action_counts_batch_with_a_mask():

@@ -176,13 +176,17 @@ def swept_hits(
     origins: np.ndarray,
     approach_distance: float,
     margin: float = 0.002,
+    opening: float | None = None,
+    slide: float | np.ndarray = 0.0,
 ) -> np.ndarray:
-    """How many ``points`` (N, 3) lie inside the volume the open gripper sweeps while it
-    approaches each grasp: fingers at ``max_opening`` and the palm, moved from
-    ``approach_distance`` behind the grasp pose to it. Grasp poses are ``rotations``
-    (M, 3, 3) (columns: gripper x, closing y, approach z in the world) and ``origins``
-    (M, 3). Boxes are shrunk by ``margin`` (m) so points on a pad's surface do not count.
-    Returns (M,) counts; a grasp with hits would start in, or run into, what was seen.
+    """How many ``points`` (N, 3) lie inside the volume the gripper sweeps while it
+    approaches each pose: fingers ``opening`` apart (default ``max_opening``: a grasp) and
+    the palm, moved from ``approach_distance`` behind the pose to it, then ``slide`` (m,
+    scalar or (M,)) along its own +x (a push: fingers down, x along the push). Poses are
+    ``rotations`` (M, 3, 3) (columns: gripper x, closing y, approach z in the world) and
+    ``origins`` (M, 3). Boxes are shrunk by ``margin`` (m) so points on a pad's surface
+    do not count. Returns (M,) counts; a motion with hits would start in, or run into,
+    what was seen.
 
     The fingertip chamfer is ignored (the finger is taken as its bounding box), which
     errs on the side of a collision."""
@@ -191,19 +195,22 @@ def swept_hits(
     org = np.asarray(origins, np.float64)
     local = np.einsum("mnk,mkj->mnj", pts[None] - org[:, None], rot)  # (M, N, 3)
     x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    reach = np.broadcast_to(np.asarray(slide, np.float64), (len(org),))[:, None]
     z_base = cfg.tip_z - cfg.finger_length
-    half_open = cfg.max_opening / 2
+    half_open = (cfg.max_opening if opening is None else opening) / 2
     px, py, pz = cfg.palm_size
     m = margin
     in_finger = (
-        (np.abs(x) < cfg.finger_width / 2 - m)
+        (x > -cfg.finger_width / 2 + m)
+        & (x < cfg.finger_width / 2 + reach - m)
         & (np.abs(y) > half_open + m)
         & (np.abs(y) < half_open + cfg.finger_thickness - m)
         & (z > z_base - approach_distance + m)
         & (z < cfg.tip_z - m)
     )
     in_palm = (
-        (np.abs(x) < px / 2 - m)
+        (x > -px / 2 + m)
+        & (x < px / 2 + reach - m)
         & (np.abs(y) < py / 2 - m)
         & (z > z_base - pz - approach_distance + m)
         & (z < z_base - m)

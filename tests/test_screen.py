@@ -1,0 +1,105 @@
+"""Push screening on an observation (preafford.sim.screen): what it calls unsafe is what
+the simulator then flags, and a plain push is left alone."""
+
+import math
+
+import numpy as np
+import pytest
+from test_sim import resting, slab
+
+from preafford.geometry import make_scene
+from preafford.sim import Push, observe, push
+from preafford.sim.screen import HAZARDS, push_hazard
+
+
+def _rear_push(scene, obj, state, direction, length):
+    """A push at the object's rear face, through its centre, along ``direction``."""
+    u = np.asarray(direction, float) / np.linalg.norm(direction)
+    half = obj.extents[0] / 2 if abs(u[0]) > abs(u[1]) else obj.extents[1] / 2
+    c = np.asarray(state.position)
+    contact = (c[0] - u[0] * half, c[1] - u[1] * half, c[2] + obj.extents[2] / 2)
+    return Push(contact, (u[0] * length, u[1] * length))
+
+
+def _screen_and_run(scene, obj, state, action, seed=0):
+    obs = observe(scene, obj, state, seed)
+    hazard = push_hazard(obs.points, obs.is_object, action.contact, action.displacement)
+    _, out = push(scene, obj, state, action)
+    return hazard, out
+
+
+@pytest.fixture(scope="module")
+def edge():
+    return make_scene("edge", seed=0, yaw=0.0)
+
+
+def test_push_past_the_edge_is_called_a_fall_and_falls(edge):
+    obj = slab(0)
+    x_edge = edge.feature("edge").entry[0]
+    state = resting(obj, x=x_edge - obj.extents[0] / 2 - 0.05)
+    hazard, out = _screen_and_run(edge, obj, state, _rear_push(edge, obj, state, (1, 0), 0.30))
+    assert hazard == "falls"
+    assert out.flags.fell_off
+
+
+def test_short_push_on_open_table_is_clear_and_safe(edge):
+    obj = slab(1)
+    state = resting(obj, x=-0.15)
+    for seed, direction in enumerate([(1, 0), (0, 1), (-1, 0.3)]):
+        action = _rear_push(edge, obj, state, direction, 0.08)
+        hazard, out = _screen_and_run(edge, obj, state, action, seed)
+        assert hazard == "", direction
+        assert out.safe
+
+
+def test_overhanging_push_to_the_brink_is_not_called_a_fall(edge):
+    """The pushes that make a slab graspable leave its centre on the table."""
+    obj = slab(2)
+    x_edge = edge.feature("edge").entry[0]
+    state = resting(obj, x=x_edge - obj.extents[0] / 2 - 0.03)
+    # Carry 30 % of the slab past the edge: its centre stays 0.2 of its length inside.
+    action = _rear_push(edge, obj, state, (1, 0), 0.03 + 0.3 * obj.extents[0])
+    hazard, out = _screen_and_run(edge, obj, state, action)
+    assert hazard == ""
+    assert out.safe
+
+
+@pytest.fixture(scope="module")
+def wall():
+    return make_scene("wall", seed=0, yaw=0.0)
+
+
+def test_push_that_runs_the_gripper_into_the_ramp_is_caught():
+    scene = make_scene("slope", seed=0, yaw=0.0)
+    obj = slab(1)
+    foot = scene.feature("slope").entry
+    state = resting(obj, x=foot[0] - 0.05 - obj.extents[0] / 2)
+    # Through the ramp's foot: the fingertips skimming the table meet the rising plank.
+    action = _rear_push(scene, obj, state, (1, 0), 0.05 + obj.extents[0] + 0.05)
+    hazard, out = _screen_and_run(scene, obj, state, action)
+    assert hazard == "path_collides"
+    assert out.flags.gripper_collision
+
+
+def test_push_starting_behind_the_wall_face_is_caught(wall):
+    f = wall.feature("wall")
+    a = np.asarray(f.approach)
+    obj = slab(4)
+    # The slab touches the wall; pushing it away from the wall starts the gripper inside.
+    centre = np.asarray(f.entry[:2]) - a * (obj.extents[0] / 2 + 0.002)
+    state = resting(obj, x=centre[0], y=centre[1])
+    action = _rear_push(wall, obj, state, (-a[0], -a[1]), 0.10)
+    hazard, out = _screen_and_run(wall, obj, state, action)
+    assert hazard == "start_collides"
+    assert not out.safe
+
+
+def test_screen_rejects_degenerate_input():
+    pts = np.zeros((4, 3))
+    with pytest.raises(ValueError, match="object points"):
+        push_hazard(pts, np.zeros(4, bool), (0, 0, 0), (0.1, 0.0))
+    with pytest.raises(ValueError, match="non-zero displacement"):
+        push_hazard(pts, np.ones(4, bool), (0, 0, 0), (0.0, 0.0))
+    with pytest.raises(ValueError, match="non-zero displacement"):
+        push_hazard(pts, np.ones(4, bool), (0, 0, 0), (math.nan, 0.0))
+    assert "falls" in HAZARDS
