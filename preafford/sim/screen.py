@@ -10,8 +10,8 @@ things seen in the points make it unsafe, and each is checked:
   observed points (it would start inside, or land on, the scene or the object);
 - ``"path_collides"``: the volume it sweeps while sliding holds observed scene points (it
   would press a wall, a ramp or a step: the collision the primitive flags);
-- ``"falls"``: the object's centroid, carried ``|dx|`` along the push, lands more than
-  FALL_BEYOND outside the support seen around it (the 2-D convex hull of the observed
+- ``"falls"``: the object's centroid, carried ``|dx|`` along the push, lands less than
+  SUPPORT_MARGIN inside the support seen around it (the 2-D convex hull of the observed
   scene points near the object's height): pushed past an edge, the object tips off.
 
 The gripper is taken as its bounding boxes (:func:`preafford.sim.gripper.swept_hits`), and
@@ -38,14 +38,14 @@ SUPPORT_RADIUS = 0.40
 #: point (a slot's floor, a ramp) and SUPPORT_RISE above it; lower ones (the floor) do not.
 SUPPORT_DROP = 0.20
 SUPPORT_RISE = 0.02
-#: A push "falls" when the carried centroid lands more than this (m) outside the seen
-#: support. Not 0: the pushes that make an object graspable at an edge carry it to the
-#: brink, and an object travels 0.5-1.0 of the push after contact. On the default
-#: pipeline's 16,000 training pushes (edge), the carried centroid lay outside the support
-#: by a median 0.062 m for the 310 that fell and -0.018 m for the 104 verified successes;
-#: at 0.05, 222 of the 369 falls (all scenes) are caught and 18 of the 104 edge successes
-#: are called falls.
-FALL_BEYOND = 0.05
+#: A push "falls" when the carried centroid lands less than this (m) inside the seen
+#: support. Calibrated on the default pipeline's 3,953 training pushes at the edge, binned
+#: by how far outside the support the carried centroid landed: the share that fell rises
+#: from 0.01 at -0.06..-0.04 m, 0.04 at -0.04..-0.02 and 0.12 at -0.01..0 to 0.45 at
+#: 0.04..0.05, while the share of verified successes stays 0.06-0.10 from -0.06 to
+#: +0.07 m. The policy maximises C1 over the pushes the screen passes, so it picks pushes
+#: just inside the margin: at 0.02 they fell in 4 % of the training pushes.
+SUPPORT_MARGIN = 0.02
 #: Fewer support points than this (none seen near the object) is not evidence of a fall.
 MIN_SUPPORT_POINTS = 8
 HAZARDS = ("start_collides", "path_collides", "falls")
@@ -126,6 +126,6 @@ def push_hazard(
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
     bottom = float(obj[:, 2].min())
-    if len(scene) and beyond_support(scene, bottom, centre, target) > FALL_BEYOND:
+    if len(scene) and beyond_support(scene, bottom, centre, target) > -SUPPORT_MARGIN:
         return "falls"
     return ""
