@@ -288,7 +288,9 @@ def test_a_finished_run_on_other_data_is_not_resumed(datasets, grasp_run, tmp_pa
         train_grasp([tmp_path / "grown"], tmp_path / "run", tiny("grasp"), progress=False)
 
 
-def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, grasp_run, tmp_path):
+def test_policy_from_trained_modules_plans_and_runs_every_setting(
+    datasets, grasp_run, tmp_path, monkeypatch
+):
     from preafford.geometry import make_object, make_scene
     from preafford.learning.checkpoint import load_module
     from preafford.policy import PolicyConfig
@@ -359,6 +361,13 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(datasets, gras
     assert planned.action == chosen.action and chosen.hazard == ""
     unscreened = never.with_config(push_screen=False).plan(obs)
     assert all(p.hazard is None for p in unscreened.push_proposals)
+    # With every push hazardous the object is grasped instead (the pushes still shown).
+    import preafford.policy as policy_module
+
+    monkeypatch.setattr(policy_module, "push_hazard", lambda *a, **k: "falls")
+    blocked = never.plan(obs)
+    assert blocked.verdict == "grasp" and blocked.action == blocked.best_grasp.action
+    assert blocked.push_proposals and all(p.hazard == "falls" for p in blocked.push_proposals)
 
 
 def test_examples_with_different_action_counts_batch_with_a_mask():
