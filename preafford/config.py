@@ -110,11 +110,10 @@ class GripperConfig:
     #: Finger joint drives: stiffness 1e3 squeezes an 8 mm plate with only ~4 N (slips).
     finger_stiffness: float = 1e4
     finger_damping: float = 1e2
-    #: Squeeze force per finger (N). The Franka Hand's continuous force, 70 N, lets more
-    #: flat objects be held by an overhang (a 1.2 kg laptop: 2 of 12 axis grasps at 40 N,
-    #: 9 at 70 N) but a default pipeline retrained at 70 N scored lower (README,
-    #: Evaluation), so the shipped model's 40 N stays.
-    finger_force_limit: float = 40.0
+    #: Squeeze force per finger (N): the Franka Hand's continuous force. At 40 N a 1.2 kg
+    #: laptop held by its overhang turned in the grip (2 of 12 axis grasps held, 9 at 70 N)
+    #: and the default pipeline retrained at 70 N scores higher (README, Evaluation).
+    finger_force_limit: float = 70.0
 
     def __post_init__(self) -> None:
         _positive(

@@ -272,11 +272,12 @@ def test_a_dataset_refuses_to_resume_under_other_physics(tmp_path, monkeypatch):
     cfg = CollectConfig(kind="grasp", grasps_per_state=1, **SMALL)
     collect(cfg, tmp_path / "d", 1, workers=1, progress=False)
     manifest = tmp_path / "d" / "dataset.json"
-    assert json.loads(manifest.read_text())["sim"]["gripper"]["finger_force_limit"] == 40.0
     sim = collect_mod.DEFAULT_SIM
-    stronger = replace(sim, gripper=replace(sim.gripper, finger_force_limit=70.0))
+    force = sim.gripper.finger_force_limit
+    assert json.loads(manifest.read_text())["sim"]["gripper"]["finger_force_limit"] == force
+    stronger = replace(sim, gripper=replace(sim.gripper, finger_force_limit=force + 30.0))
     monkeypatch.setattr(collect_mod, "DEFAULT_SIM", stronger)
-    with pytest.raises(DatasetError, match=r"other physics \(gripper.finger_force_limit 40.0"):
+    with pytest.raises(DatasetError, match=rf"other physics \(gripper.finger_force_limit {force}"):
         collect(cfg, tmp_path / "d", 2, workers=1, progress=False)
     assert len(TrialStore(tmp_path / "d")) == 1  # nothing was added
     record = json.loads(manifest.read_text())
