@@ -167,7 +167,7 @@ def ending(run) -> str:
         return "push_blew_up"
     if run.final.success:
         return "success"
-    return f"grasp_{run.final.cause or 'no_lift'}"
+    return f"grasp_{run.final.cause}"
 
 
 def run_trial(spec: TrialSpec, seed: int) -> dict:
@@ -395,16 +395,7 @@ def markdown_table3(t3: dict) -> str:
 
 def markdown_endings(t2: dict) -> str:
     """How the episodes of each setting ended, pooled over scenes (counts; train / test)."""
-    used = [
-        e
-        for e in ENDINGS
-        if any(
-            t2[st][sp]["avg"]["ended"].get(e, 0)
-            for st in t2
-            for sp in t2[st]
-            if "ended" in t2[st][sp]["avg"]
-        )
-    ]
+    used = [e for e in ENDINGS if any(t2[st][sp]["avg"]["ended"][e] for st in t2 for sp in t2[st])]
     lines = [
         "| Setting | " + " | ".join(used) + " |",
         "|---|" + "---|" * len(used),
@@ -415,7 +406,7 @@ def markdown_endings(t2: dict) -> str:
         cells = []
         for e in used:
             parts = [
-                str(t2[setting][sp]["avg"].get("ended", {}).get(e, 0))
+                str(t2[setting][sp]["avg"]["ended"][e])
                 for sp in ("train", "test")
                 if sp in t2[setting]
             ]

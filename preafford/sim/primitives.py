@@ -237,10 +237,30 @@ def _pose(p: np.ndarray, q: np.ndarray) -> sapien.Pose:
     return sapien.Pose(np.asarray(p, np.float32), np.asarray(q, np.float32))
 
 
+def fingers_down(u: np.ndarray) -> Rotation:
+    """The gripper pointing down with its x axis along the horizontal unit vector ``u``
+    (the closing axis across it): the pose of a push."""
+    return Rotation.from_euler("xyz", [math.pi, 0.0, math.atan2(u[1], u[0])])
+
+
 def _fingers_down(u: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) quaternion of the gripper pointing down with its x axis along the
-    horizontal unit vector ``u`` (the closing axis across it)."""
-    return _quat_wxyz(Rotation.from_euler("xyz", [math.pi, 0.0, math.atan2(u[1], u[0])]))
+    """:func:`fingers_down` as a (w, x, y, z) quaternion."""
+    return _quat_wxyz(fingers_down(u))
+
+
+def push_start(
+    points: np.ndarray, contact: np.ndarray, u: np.ndarray, cfg: SimConfig = DEFAULT_SIM
+) -> tuple[np.ndarray, float]:
+    """Where a push along the horizontal unit vector ``u`` lowers the gripper to (its
+    origin, world) and how far back along ``u`` from ``contact`` that is: behind every one
+    of the object's ``points`` (N, 3) on the push line, the fingertips ``below_contact``
+    under the contact but never under the lowest point plus ``min_tip_height``."""
+    pc = cfg.push
+    behind = float(np.max((contact[:2] - points[:, :2]) @ u[:2]))
+    back = max(0.0, behind) + pc.start_gap + cfg.gripper.finger_width / 2
+    start_xy = contact[:2] - u[:2] * back
+    tip_h = max(contact[2] - pc.below_contact, float(points[:, 2].min()) + pc.min_tip_height)
+    return np.array([*start_xy, tip_h + cfg.gripper.tip_z]), back
 
 
 def _park_and_settle(world: World) -> None:
@@ -404,13 +424,8 @@ def push(
     contact = np.asarray(action.contact, dtype=float)
     verts = _object_vertices_world(obj, state)
     # Start behind everything of the object along the push line.
-    behind = float(np.max((contact[:2] - verts[:, :2]) @ u))
-    back = max(0.0, behind) + pc.start_gap + cfg.gripper.finger_width / 2
-    start_xy = contact[:2] - u * back
-    tip_h = max(contact[2] - pc.below_contact, float(verts[:, 2].min()) + pc.min_tip_height)
-    tip_z = cfg.gripper.tip_z
+    low, back = push_start(verts, contact, u, cfg)
     q = _fingers_down(u)
-    low = np.array([*start_xy, tip_h + tip_z])
     high = low + np.array([0.0, 0.0, pc.approach_height])
 
     world = World(scene, obj, state, cfg)

@@ -25,10 +25,10 @@ import math
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
-from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.sim.gripper import swept_hits
+from preafford.sim.primitives import fingers_down, push_start
 
 #: Support for the carried object is looked for among scene points within this horizontal
 #: radius (m) of where it starts or of where it is carried: farther surfaces say nothing
@@ -55,26 +55,6 @@ HAZARD_TEXT = {
     "path_collides": "the gripper's path runs into the scene",
     "falls": "the object would be carried past the support seen under it",
 }
-
-
-def _fingers_down(u: np.ndarray) -> np.ndarray:
-    """The push's gripper rotation (columns x, y, z in the world): approach straight down,
-    x along the horizontal push direction ``u``."""
-    return Rotation.from_euler("xyz", [math.pi, 0.0, math.atan2(u[1], u[0])]).as_matrix()
-
-
-def push_start(
-    obj_points: np.ndarray, contact: np.ndarray, u: np.ndarray, cfg: SimConfig = DEFAULT_SIM
-) -> tuple[np.ndarray, float]:
-    """Where the push primitive lowers the gripper to (its origin, world) and how far the
-    fingers' leading face is then behind the object along ``u``: the same rule as
-    :func:`preafford.sim.primitives.push`, applied to the observed object points."""
-    pc, gc = cfg.push, cfg.gripper
-    behind = float(np.max((contact[:2] - obj_points[:, :2]) @ u[:2]))
-    back = max(0.0, behind) + pc.start_gap + gc.finger_width / 2
-    start_xy = contact[:2] - u[:2] * back
-    tip_h = max(contact[2] - pc.below_contact, float(obj_points[:, 2].min()) + pc.min_tip_height)
-    return np.array([*start_xy, tip_h + gc.tip_z]), back - gc.finger_width / 2
 
 
 def beyond_support(
@@ -114,8 +94,11 @@ def push_hazard(
         raise ValueError("push_hazard needs object points and a finite, non-zero displacement")
     u = np.array([d[0] / length, d[1] / length, 0.0])
     c = np.asarray(contact, np.float64)
-    origin, gap = push_start(obj, c, u, cfg)
-    rot = _fingers_down(u)[None]
+    # The primitive's own start rule, on the observed object points; the fingers' leading
+    # face is then ``gap`` behind the object.
+    origin, back = push_start(obj, c, u, cfg)
+    gap = back - cfg.gripper.finger_width / 2
+    rot = fingers_down(u).as_matrix()[None]
     org = origin[None]
     approach = cfg.push.approach_height
     if swept_hits(cfg.gripper, pts, rot, org, approach, opening=0.0)[0]:
