@@ -308,6 +308,10 @@ def evaluate(
     if "markdown3" in report:
         typer.echo("\nTable III: pre-grasping and success rates in multi (%)\n")
         typer.echo(report["markdown3"])
+        typer.echo(
+            f"\ntheta_g with the most successes on the train categories (G + U): "
+            f"{report['best_theta_train']:g}; Table II ran at the model's {report['theta_g']:g}"
+        )
     typer.echo(
         f"\nwritten: {out / 'table2.json'}"
         + (f", {out / 'table3.json'}" if "table3" in report else "")

@@ -4,7 +4,7 @@ Table II: every setting (W/o pre-grasping, Random-direction Push, Center-point P
 w/o closed loop, Ours) on the hard-to-grasp train categories and the unseen test
 categories, in all five scenes. Table III: in the multi scene, the rate of performing a
 pre-grasp and the success rate on graspable (easy) and ungraspable (hard) objects,
-train and test, at theta_g = 0.8, plus a theta_g sweep.
+train and test, over a theta_g sweep; Table II runs at the policy's own theta_g.
 
 A trial is a pure function of (setting, category, scene, k, seed): scene variation,
 shape, placement and camera views are all seeded, and the same trial index gives the
@@ -38,6 +38,9 @@ SETTING_LABELS = {
     "center_point": "Center-point Push",
     "open_loop": "Ours w/o closed-loop",
     "preafford": "Ours",
+    # Not in the paper: its two baselines inside the closed loop, next to "Ours".
+    "random_direction_loop": "Random-direction Push, closed loop",
+    "center_point_loop": "Center-point Push, closed loop",
 }
 #: Shape seeds of evaluated objects start here (never collected).
 EVAL_SHAPE_OFFSET = 100
@@ -82,6 +85,7 @@ class TrialSpec:
     category: str
     scene: str
     k: int
+    #: Table II runs at the policy's own theta_g (its policy.json), Table III sweeps it.
     theta_g: float = 0.8
     object_file: str = ""
 
@@ -95,10 +99,11 @@ def table2_specs(
     scenes: Iterable[str] = SCENES,
     settings: Iterable[str] = SETTING_LABELS,
     categories: dict[str, list[str]] | None = None,
+    theta_g: float = 0.8,
 ) -> list[TrialSpec]:
     cats = categories or {"train": SPLITS["hard"]["train"], "test": SPLITS["hard"]["test"]}
     return [
-        TrialSpec("table2", s, split, "hard", c, sc, i)
+        TrialSpec("table2", s, split, "hard", c, sc, i, theta_g=theta_g)
         for s in settings
         for split, names in cats.items()
         for c in names
@@ -344,6 +349,19 @@ def table3(specs: list[TrialSpec], results: list[dict]) -> dict:
     return table
 
 
+def best_theta(t3: dict, split: str = "train", reference: float = 0.8) -> float:
+    """The swept theta_g with the most successes on ``split``'s easy and hard objects
+    pooled (ties: the one nearest ``reference``, the paper's 0.8). Choose on the train
+    categories: the test categories stay unseen by the choice."""
+    if not t3:
+        raise ValueError("no Table III results to choose theta_g from")
+
+    def successes(theta: str) -> int:
+        return sum(c["success"] for c in t3[theta].get(split, {}).values())
+
+    return float(min(t3, key=lambda t: (-successes(t), abs(float(t) - reference))))
+
+
 PAPER_TABLE2 = {
     "no_pregrasp": ([2.3, 3.8, 4.3, 3.4, 4.0, 3.6], [6.1, 2.3, 2.9, 5.7, 6.0, 4.6]),
     "random_direction": ([21.6, 10.3, 6.4, 16.8, 18.1, 14.6], [24.9, 17.2, 12.1, 18.4, 23.0, 19.1]),
@@ -452,16 +470,19 @@ def evaluate(
     bad = [s for s in scenes if s not in SCENES]
     if bad:
         raise ValueError(f"unknown scenes {bad}: choose from {', '.join(SCENES)}")
+    from preafford.policy import policy_config
+
+    theta = policy_config(model).theta_g  # Table II runs at the model's own theta_g
     if object_dir is not None:
         specs = [
-            TrialSpec("table2", s, split, hard, cat, sc, i, object_file=f)
+            TrialSpec("table2", s, split, hard, cat, sc, i, theta_g=theta, object_file=f)
             for (split, hard, cat, f) in object_dir_categories(object_dir)
             for s in settings
             for sc in scenes
             for i in range(k)
         ]
     else:
-        specs = table2_specs(k, scenes, settings)
+        specs = table2_specs(k, scenes, settings, theta_g=theta)
     t3_specs = (
         []
         if table3_k == 0 or object_dir is not None
@@ -479,5 +500,7 @@ def evaluate(
     if t3_specs:
         t3 = table3(t3_specs, results[len(specs) :])
         (out / "table3.json").write_text(json.dumps(t3, indent=2))
-        report.update(table3=t3, markdown3=markdown_table3(t3))
+        report.update(
+            table3=t3, markdown3=markdown_table3(t3), best_theta_train=best_theta(t3), theta_g=theta
+        )
     return report

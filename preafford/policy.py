@@ -47,7 +47,13 @@ POLICY_FILE = "policy.json"
 #: Observed points farther than this (m) from a grasp's contact are not collision-checked:
 #: the open gripper swept 0.08 m back reaches < 0.22 m from its grasp point.
 COLLISION_CHECK_RADIUS = 0.25
-SETTINGS = ("no_pregrasp", "random_direction", "center_point", "open_loop", "preafford")
+#: The paper's settings (Table II). Its baselines (ii) and (iii) change the pre-grasp
+#: action of "Ours w/o closed-loop" (one push) and are run like it; the same two inside
+#: the closed loop (up to max_steps pushes, as "Ours") carry LOOP_SUFFIX.
+PAPER_SETTINGS = ("no_pregrasp", "random_direction", "center_point", "open_loop", "preafford")
+LOOP_SUFFIX = "_loop"
+LOOP_BASELINES = ("random_direction", "center_point")
+SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES))
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,35 @@ class PolicyConfig:
                 f"PolicyConfig.min_push_gain must be a finite number or None, "
                 f"got {self.min_push_gain}"
             )
+
+
+def _policy_root(path: str | Path | None) -> Path:
+    root = DEFAULT_MODEL if path is None or path == "" else Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(
+            f"{root}: no policy directory here (expected pregrasp/, grasp/ and {POLICY_FILE})"
+        )
+    return root
+
+
+def _policy_record(root: Path) -> dict:
+    if not (root / POLICY_FILE).exists():
+        return {}
+    try:
+        return json.loads((root / POLICY_FILE).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{root / POLICY_FILE} is corrupt: {exc}") from exc
+
+
+def policy_config(path: str | Path | None = None, device: str = "cpu") -> PolicyConfig:
+    """The inference settings of a policy directory (its policy.json; the defaults where
+    it has none), without loading its weights; the shipped default when ``path`` is None."""
+    try:
+        return PolicyConfig(
+            **{**_policy_record(_policy_root(path)).get("config", {}), "device": device}
+        )
+    except TypeError as exc:  # an unknown or missing field
+        raise ValueError(f"{path or DEFAULT_MODEL}: {POLICY_FILE} does not fit: {exc}") from exc
 
 
 @dataclass
@@ -249,18 +284,9 @@ class PreAffordPolicy:
     ) -> PreAffordPolicy:
         """Load a policy directory (``pregrasp/``, ``grasp/``, ``policy.json``); the shipped
         default when ``path`` is None. Weights are safetensors: nothing is executed."""
-        root = DEFAULT_MODEL if path is None else Path(path)
-        if not root.is_dir():
-            raise FileNotFoundError(
-                f"{root}: no policy directory here (expected pregrasp/, grasp/ and {POLICY_FILE})"
-            )
-        settings: dict = {}
-        if (root / POLICY_FILE).exists():
-            try:
-                settings = json.loads((root / POLICY_FILE).read_text())
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{root / POLICY_FILE} is corrupt: {exc}") from exc
-        cfg = config or PolicyConfig(**{**settings.get("config", {}), "device": device})
+        root = _policy_root(path)
+        settings = _policy_record(root)
+        cfg = config or policy_config(root, device)
         pre = load_module(root / "pregrasp", action="push", device=device)
         gr = load_module(root / "grasp", action="grasp", device=device)
         return cls(pre, gr, cfg, settings.get("meta", {}))
@@ -541,7 +567,7 @@ class PreAffordPolicy:
 
     # ------------------------------------------------------------------ baselines
     def baseline(self, name: str) -> PreAffordPolicy:
-        """The same modules behind one of the paper's settings (see SETTINGS)."""
+        """The same modules behind one of the evaluated settings (see SETTINGS)."""
         classes = {
             "preafford": PreAffordPolicy,
             "no_pregrasp": NoPregraspPolicy,
@@ -549,10 +575,14 @@ class PreAffordPolicy:
             "center_point": CenterPointPolicy,
             "open_loop": OpenLoopPolicy,
         }
-        if name not in classes:
+        if name not in SETTINGS:
             raise ValueError(f"unknown setting {name!r}: choose one of {', '.join(SETTINGS)}")
-        p = classes[name].__new__(classes[name])
+        looped = name not in classes  # a LOOP_BASELINES name with LOOP_SUFFIX
+        cls = classes[name.removesuffix(LOOP_SUFFIX) if looped else name]
+        p = cls.__new__(cls)
         p.__dict__.update(self.__dict__)
+        p.name = name
+        p.closed_loop = True if looped else cls.closed_loop
         p._cache = None
         p._gen = torch.Generator(device=self.device)
         return p
@@ -585,9 +615,10 @@ class OpenLoopPolicy(PreAffordPolicy):
 
 class RandomDirectionPolicy(PreAffordPolicy):
     """(ii) Random-direction push: contact from A1, displacement random (the collection's
-    length distribution, uniform direction)."""
+    length distribution, uniform direction); one push, as "Ours w/o closed-loop"."""
 
     name = "random_direction"
+    closed_loop = False
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         best = super().choose_pushes(obs, maps)[0]
@@ -600,9 +631,11 @@ class RandomDirectionPolicy(PreAffordPolicy):
 
 class CenterPointPolicy(PreAffordPolicy):
     """(iii) Centre-point push: displacement from P1/C1 at the object point nearest to the
-    object's geometric centre (the centroid of its observed points)."""
+    object's geometric centre (the centroid of its observed points); one push, as "Ours
+    w/o closed-loop"."""
 
     name = "center_point"
+    closed_loop = False
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         idx = np.flatnonzero(obs.is_object)

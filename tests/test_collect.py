@@ -286,3 +286,33 @@ def test_a_dataset_refuses_to_resume_under_other_physics(tmp_path, monkeypatch):
     monkeypatch.setattr(collect_mod, "DEFAULT_SIM", sim)
     report = collect(cfg, tmp_path / "d", 2, workers=1, progress=False)
     assert (report.already_done, report.collected) == (1, 1)
+
+
+def test_fitted_pushes_carry_the_object_onto_the_edge():
+    """fitted_share 1 with every push preset: the push length carries the object past the
+    edge's entry line (an overhang) unless the push turned it; the default never fits."""
+    from scipy.spatial.transform import Rotation
+
+    from preafford.learning.collect import cached_object, cached_scene
+
+    base = dict(SMALL, scenes=("edge",), categories=("tablet", "keyboard"))
+    fitted = CollectConfig(kind="pregrasp", feature_share=1.0, fitted_share=1.0, **base)
+    overhangs = []
+    for i in range(12):
+        trial = run_trial(fitted, i)
+        m = trial.meta
+        assert m["fitted_length"] and m["preset_direction"]
+        if not m["safe"]:
+            continue
+        scene, obj = cached_scene("edge", m["scene_seed"]), cached_object(m["category"], m["shape"])
+        state = trial.arrays["state_after"]
+        verts = Rotation.from_quat(np.roll(state[3:], -1)).apply(obj.vertices) + state[:3]
+        feature = scene.features[0]
+        u = np.asarray(m["displacement"]) / np.linalg.norm(m["displacement"])
+        overhangs.append(float(((verts[:, :2] - np.asarray(feature.entry[:2])) @ u).max()))
+    # Drawn lengths (fitted_share 0) on the same trials: 5 of 10 safe pushes overhang.
+    assert len(overhangs) >= 8 and sum(o > 0.0 for o in overhangs) >= 0.7 * len(overhangs)
+    plain = CollectConfig(kind="pregrasp", feature_share=1.0, **base)
+    assert not any(run_trial(plain, i).meta["fitted_length"] for i in range(2))
+    with pytest.raises(ValueError, match="fitted_share must be in"):
+        CollectConfig(kind="pregrasp", fitted_share=-0.1)

@@ -5,7 +5,7 @@ import json
 import pytest
 from conftest import TINY_BACKBONE
 
-from preafford.evaluate import ENDINGS, SETTING_LABELS, evaluate, wilson
+from preafford.evaluate import ENDINGS, SETTING_LABELS, best_theta, evaluate, wilson
 from preafford.learning.networks import Module, ModuleConfig
 from preafford.policy import PolicyConfig, PreAffordPolicy
 
@@ -28,7 +28,7 @@ def tiny_policy(tmp_path_factory):
     PreAffordPolicy(
         Module(ModuleConfig(action="push", backbone=TINY)),
         Module(ModuleConfig(action="grasp", backbone=TINY)),
-        PolicyConfig(n_points=512, max_steps=1),
+        PolicyConfig(n_points=512, max_steps=1, theta_g=0.7),
     ).save(root)
     return root
 
@@ -70,8 +70,12 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
         for g in ("G", "U"):
             cell = t3["0.8"][split][g]
             assert 0 <= cell["pregrasped"] <= cell["trials"] > 0
-    # The policy that never pre-grasps never pushes.
     lines = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
+    # Table II runs at the policy's own theta_g (its policy.json), Table III at the sweep's.
+    theta = {json.loads(r["key"])["table"]: json.loads(r["key"])["theta_g"] for r in lines}
+    assert theta == {"table2": 0.7, "table3": 0.8}
+    assert report["theta_g"] == 0.7 and report["best_theta_train"] == 0.8  # the only one
+    # The policy that never pre-grasps never pushes.
     assert all(r["pushes"] == 0 for r in lines if '"setting": "no_pregrasp"' in r["key"])
     # An episode is judged on the grasp it ended with, or stopped by an unsafe push.
     for r in lines:
@@ -103,3 +107,17 @@ def test_evaluate_rejects_unknown_scenes_and_settings(tiny_policy, tmp_path):
         evaluate(tmp_path, str(tiny_policy), k=1, scenes=["moon"], progress=False)
     with pytest.raises(ValueError, match="unknown settings"):
         evaluate(tmp_path, str(tiny_policy), k=1, settings=["magic"], progress=False)
+
+
+def test_best_theta_counts_train_successes_and_breaks_ties_towards_the_papers():
+    def cells(g: int, u: int, test: int = 0) -> dict:
+        return {
+            "train": {"G": {"success": g}, "U": {"success": u}},
+            "test": {"G": {"success": test}, "U": {"success": test}},
+        }
+
+    t3 = {"0.5": cells(8, 5), "0.6": cells(8, 5), "0.9": cells(3, 9, test=9)}
+    assert best_theta(t3) == 0.6  # 13 successes at 0.5 and 0.6: the nearer to 0.8
+    assert best_theta(t3, split="test") == 0.9
+    with pytest.raises(ValueError, match="no Table III results"):
+        best_theta({})

@@ -33,6 +33,7 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         onpolicy_steps=(2, 1, 1),
         onpolicy_rounds=2,
         n_points=256,
+        fitted_trials=2,
     )
     summary = _run(cfg, tmp_path)
     out = tmp_path / "run"
@@ -53,7 +54,14 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     # The relay and the policy use the last fine-tuned grasp module.
     pre = json.loads((out / "pregrasp" / "metrics.json").read_text())
     assert pre["grasp_model"] == str(out / "grasp_onpolicy2" / "module")
+    # The fitted pushes: new placements after the paper's mixture, trained on with it.
+    fitted = TrialStore(out / "data" / "pregrasp_fitted")
+    assert sorted(m["index"] for m in fitted.meta) == [4, 5]
+    assert fitted.config["fitted_share"] == cfg.fitted_share > 0.0
+    assert TrialStore(out / "data" / "pregrasp").config["fitted_share"] == 0.0
+    assert pre["data"] == [str(out / "data" / "pregrasp"), str(out / "data" / "pregrasp_fitted")]
     policy = PreAffordPolicy.load(out / "policy")
+    assert policy.meta["data"]["fitted_pregrasp_trials"] == 2
     assert policy.meta["data"]["onpolicy_grasp_trials"] == 3
     assert policy.meta["data"]["onpolicy_rounds"] == 2
     assert set(summary["stage_seconds"]) == {
@@ -64,6 +72,7 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         "collect_grasp_onpolicy2",
         "train_grasp_onpolicy2",
         "collect_pregrasp",
+        "collect_pregrasp_fitted",
         "train_pregrasp",
     }
     # A rerun finds every stage done: nothing is collected or trained again (only the
@@ -81,6 +90,9 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():
     assert PRESETS["small"].onpolicy_trials > 0 and PRESETS["default"].onpolicy_trials > 0
     assert PRESETS["paper"].onpolicy_trials == 0
+    # Fitted pushes (not in the paper) likewise.
+    assert PRESETS["small"].fitted_trials > 0 and PRESETS["default"].fitted_trials > 0
+    assert PRESETS["paper"].fitted_trials == 0
 
 
 def test_cpu_presets_change_the_relay_and_the_papers_keeps_eq_8():

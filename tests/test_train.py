@@ -329,6 +329,20 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
             if isinstance(before.action, Push):  # the next plan's c2_hat
                 assert after.c2_before == before.c2_after
         assert run.steps[-1].c2_after is None
+    # The paper's baselines (ii) and (iii) push once, as "Ours w/o closed-loop"; their
+    # "_loop" variants push up to max_steps, as "Ours" (theta_g 1: never graspable).
+    eager = policy.with_config(theta_g=1.0, max_steps=3, push_screen=False)
+    for name in ("center_point", "center_point_loop", "random_direction_loop"):
+        b = eager.baseline(name)
+        assert b.name == name == b.with_config().name
+        run = b.run(scene, obj, state, seed=0)
+        pushes = sum(isinstance(s.action, Push) for s in run.steps)
+        if name.endswith("_loop"):  # all three, unless a push ended the episode
+            assert pushes == 3 or run.final is None, name
+        else:
+            assert pushes == 1, name
+    with pytest.raises(ValueError, match="unknown setting 'centre'"):
+        policy.baseline("centre")
     with pytest.raises(FileNotFoundError, match="no policy directory"):
         PreAffordPolicy.load(tmp_path / "missing")
     # min_push_gain: grasp when no push's C1 score reaches it (the pushes are still shown).

@@ -117,6 +117,12 @@ class CollectConfig:
     pivot_share: float = 0.0
     #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
     feature_share: float = 0.3
+    #: Pre-grasp trials: share of the preset pushes whose length is fitted to the feature
+    #: (carrying the object onto it as the grasp trials' preparatory pushes do, see
+    #: PAST_FEATURE) instead of drawn from the normal length. Not in the paper (0.0): with
+    #: drawn lengths 1.7 % of the pushes succeed, too few for C1 to learn how far an
+    #: object may go.
+    fitted_share: float = 0.0
     #: Pre-grasp placement: distance range (m) of the object from the feature.
     feature_distance: tuple[float, float] = (0.0, 0.25)
     #: The success share training aims for; reported by `data stats` and used to
@@ -159,6 +165,7 @@ class CollectConfig:
             "axis_share",
             "vertical_share",
             "feature_share",
+            "fitted_share",
             "pivot_share",
             "target_success_share",
         ):
@@ -201,7 +208,7 @@ class CollectConfig:
 
 #: CollectConfig fields added after datasets were first written, with their defaults: a
 #: dataset whose stored config lacks them resumes as if they were at these values.
-ADDED_FIELDS = ("proposal_model", "proposal_grasps", "pivot_share")
+ADDED_FIELDS = ("proposal_model", "proposal_grasps", "pivot_share", "fitted_share")
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
 
@@ -258,20 +265,33 @@ def _feature_push(
     """A push through the object's centre towards the nearest feature, carrying it onto
     the feature by a random amount (see PAST_FEATURE and SLOPE_STOP)."""
     feature, _, direction = scene.nearest_feature(state.position)
-    rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
-    verts = rot.apply(obj.vertices) + np.asarray(state.position)
     ang = rng.normal(0.0, PREP_ANGLE_STD)
     c, s = math.cos(ang), math.sin(ang)
     u = np.array([c * direction[0] - s * direction[1], s * direction[0] + c * direction[1]])
+    length = _fitted_length(feature, obj, state, u, rng)
+    top = np.asarray(state.position) + np.array([0.0, 0.0, obj.extents[2] / 2])
+    return Push(tuple(map(float, top)), tuple(map(float, u * length)))
+
+
+#: Clip range (m) of a push length fitted to a feature.
+FITTED_LENGTH_RANGE = (0.02, 0.45)
+
+
+def _fitted_length(
+    feature, obj: ObjectSpec, state: ObjectState, u: np.ndarray, rng: np.random.Generator
+) -> float:
+    """A push length along the unit xy vector ``u`` that carries the object onto
+    ``feature`` by a random amount (see PAST_FEATURE and SLOPE_STOP), were it to slide
+    along ``u`` without turning."""
+    rot = Rotation.from_quat(np.roll(np.asarray(state.quat), -1))
+    verts = rot.apply(obj.vertices) + np.asarray(state.position)
     along = (verts[:, :2] - np.asarray(feature.entry[:2])) @ u
     lead, trail = float(along.max()), float(along.min())
     if feature.kind == "slope":
         length = -trail - rng.uniform(*SLOPE_STOP)
     else:
         length = -lead + rng.uniform(*PAST_FEATURE[feature.kind]) * (lead - trail)
-    length = float(np.clip(length, 0.02, 0.45))
-    top = np.asarray(state.position) + np.array([0.0, 0.0, obj.extents[2] / 2])
-    return Push(tuple(map(float, top)), tuple(map(float, u * length)))
+    return float(np.clip(length, *FITTED_LENGTH_RANGE))
 
 
 def _wall_pivot(scene: SceneSpec, obj: ObjectSpec, state: ObjectState) -> tuple[ObjectState, bool]:
@@ -490,8 +510,14 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     obj_idx = np.flatnonzero(obs.is_object)
     idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
     preset = bool(rng.uniform() < cfg.feature_share)
-    toward = scene.nearest_feature(obs.points[idx])[2] if preset else None
-    action = sample_push(obs.points[idx], rng, toward=toward)
+    near, _, toward = scene.nearest_feature(obs.points[idx])
+    action = sample_push(obs.points[idx], rng, toward=toward if preset else None)
+    # Drawn only when fitted lengths are on: trials of the paper's mixture stay as they were.
+    fitted = preset and cfg.fitted_share > 0.0 and bool(rng.uniform() < cfg.fitted_share)
+    if fitted:
+        u = np.asarray(action.displacement) / np.linalg.norm(action.displacement)
+        length = _fitted_length(near, obj, state, u, rng)
+        action = Push(action.contact, tuple(map(float, u * length)))
     after, out = push(scene, obj, state, action)
     arrays = _obs_arrays(obs, "before_")
     after_seed = int(rng.integers(0, 2**31 - 1))
@@ -511,6 +537,7 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     meta.update(
         feature=feature.name,
         preset_direction=preset,
+        fitted_length=fitted,
         contact_index=idx,
         contact=list(action.contact),
         displacement=list(action.displacement),

@@ -54,12 +54,21 @@ class PipelineConfig:
     #: CollectConfig.pivot_share of the grasp trials (standing states from the wall pivot,
     #: an extension; 0: the paper's pushes only).
     grasp_pivot_share: float = 0.0
+    #: Extra pre-grasp trials whose pushes are mostly aimed at a feature with a length
+    #: fitted to it (CollectConfig.fitted_share), collected after the paper's mixture and
+    #: trained on together with it; 0 skips them (the paper's recipe).
+    fitted_trials: int = 0
+    #: CollectConfig.feature_share and fitted_share of those extra trials.
+    fitted_feature_share: float = 0.6
+    fitted_share: float = 0.7
     relay: RelayConfig = field(default_factory=RelayConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.onpolicy_trials < 0 or min(self.onpolicy_steps) < 0:
             raise ValueError("PipelineConfig.onpolicy_trials and onpolicy_steps must be >= 0")
+        if self.fitted_trials < 0:
+            raise ValueError("PipelineConfig.fitted_trials must be >= 0 (0 skips them)")
         if self.onpolicy_rounds < 1:
             raise ValueError("PipelineConfig.onpolicy_rounds must be >= 1 (0 trials skip them)")
 
@@ -140,6 +149,7 @@ PRESETS: dict[str, PipelineConfig] = {
         relay=CPU_RELAY,
         onpolicy_trials=800,
         onpolicy_steps=(600, 150, 200),
+        fitted_trials=1000,
     ),
     "default": PipelineConfig(
         name="default",
@@ -152,6 +162,7 @@ PRESETS: dict[str, PipelineConfig] = {
         relay=CPU_RELAY,
         onpolicy_trials=2000,
         onpolicy_steps=(1500, 300, 400),
+        fitted_trials=8000,
     ),
     "paper": PipelineConfig(
         name="paper",
@@ -241,10 +252,24 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             pcfg, out / "data" / "pregrasp", cfg.pregrasp_trials, workers=workers, progress=progress
         ),
     )
+    pregrasp_data = [out / "data" / "pregrasp"]
+    if cfg.fitted_trials:
+        fcfg = replace(pcfg, feature_share=cfg.fitted_feature_share, fitted_share=cfg.fitted_share)
+        pregrasp_data.append(out / "data" / "pregrasp_fitted")
+        stage(
+            "collect_pregrasp_fitted",
+            collect,
+            fcfg,
+            pregrasp_data[-1],
+            cfg.fitted_trials,
+            start=cfg.pregrasp_trials,  # new placements, not the first dataset's again
+            workers=workers,
+            progress=progress,
+        )
     pre_summary = stage(
         "train_pregrasp",
         lambda: train_pregrasp(
-            [out / "data" / "pregrasp"],
+            pregrasp_data,
             grasp_run / "module",
             out / "pregrasp",
             cfg.pregrasp_train,
@@ -266,6 +291,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             "onpolicy_grasp_trials": cfg.onpolicy_trials,
             "onpolicy_rounds": cfg.rounds,
             "pregrasp_trials": cfg.pregrasp_trials,
+            "fitted_pregrasp_trials": cfg.fitted_trials,
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),
         },
