@@ -90,9 +90,6 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():
     assert PRESETS["small"].onpolicy_trials > 0 and PRESETS["default"].onpolicy_trials > 0
     assert PRESETS["paper"].onpolicy_trials == 0
-    # Fitted pushes (not in the paper) likewise.
-    assert PRESETS["small"].fitted_trials > 0 and PRESETS["default"].fitted_trials > 0
-    assert PRESETS["paper"].fitted_trials == 0
 
 
 def test_cpu_presets_change_the_relay_and_the_papers_keeps_eq_8():

@@ -56,7 +56,8 @@ class PipelineConfig:
     grasp_pivot_share: float = 0.0
     #: Extra pre-grasp trials whose pushes are mostly aimed at a feature with a length
     #: fitted to it (CollectConfig.fitted_share), collected after the paper's mixture and
-    #: trained on together with it; 0 skips them (the paper's recipe).
+    #: trained on together with it; 0 skips them (the paper's recipe, and every preset:
+    #: 8,000 of them added to the default preset lowered Ours, see README).
     fitted_trials: int = 0
     #: CollectConfig.feature_share and fitted_share of those extra trials.
     fitted_feature_share: float = 0.6
@@ -149,7 +150,6 @@ PRESETS: dict[str, PipelineConfig] = {
         relay=CPU_RELAY,
         onpolicy_trials=800,
         onpolicy_steps=(600, 150, 200),
-        fitted_trials=1000,
     ),
     "default": PipelineConfig(
         name="default",
@@ -162,7 +162,6 @@ PRESETS: dict[str, PipelineConfig] = {
         relay=CPU_RELAY,
         onpolicy_trials=2000,
         onpolicy_steps=(1500, 300, 400),
-        fitted_trials=8000,
     ),
     "paper": PipelineConfig(
         name="paper",
