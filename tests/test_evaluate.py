@@ -121,3 +121,17 @@ def test_best_theta_counts_train_successes_and_breaks_ties_towards_the_papers():
     assert best_theta(t3, split="test") == 0.9
     with pytest.raises(ValueError, match="no Table III results"):
         best_theta({})
+
+
+def test_evaluate_refuses_a_corrupt_policy_file_before_running(tiny_policy, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_policy, bad)
+    (bad / "policy.json").write_text('{"config": {"theta_g": 0.7, "warp": 9}}')
+    with pytest.raises(ValueError, match="policy.json does not fit"):
+        evaluate(tmp_path / "out", str(bad), k=1, scenes=["edge"], progress=False)
+    (bad / "policy.json").write_text("{not json")
+    with pytest.raises(ValueError, match="policy.json is corrupt"):
+        evaluate(tmp_path / "out", str(bad), k=1, scenes=["edge"], progress=False)
+    assert not (tmp_path / "out" / "trials.jsonl").exists()
