@@ -1,7 +1,9 @@
 """The one-command pipeline at a tiny size: every stage, the on-policy fine-tune, resume."""
 
 import json
+from dataclasses import replace
 
+import pytest
 from conftest import TINY_BACKBONE
 
 from preafford.learning.dataset import TrialStore
@@ -85,6 +87,13 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     again = _run(cfg, tmp_path)
     assert again["validation"] == summary["validation"]
     assert {p: p.stat().st_mtime_ns for p in written} == written
+
+
+def test_fitted_push_shares_are_checked_when_the_config_is_built():
+    with pytest.raises(ValueError, match="fitted_share must be in"):
+        replace(PRESETS["small"], fitted_share=1.5)
+    with pytest.raises(ValueError, match="fitted_trials must be >= 0"):
+        replace(PRESETS["small"], fitted_trials=-1)
 
 
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():

@@ -120,8 +120,8 @@ class CollectConfig:
     #: Pre-grasp trials: share of the preset pushes whose length is fitted to the feature
     #: (carrying the object onto it as the grasp trials' preparatory pushes do, see
     #: PAST_FEATURE) instead of drawn from the normal length. Not in the paper (0.0): with
-    #: drawn lengths 1.7 % of the pushes succeed, too few for C1 to learn how far an
-    #: object may go.
+    #: drawn lengths 1.7 % of the pushes succeed (measured: fitted ones raise that, but a
+    #: pre-grasp module trained on both did not do better, see README).
     fitted_share: float = 0.0
     #: Pre-grasp placement: distance range (m) of the object from the feature.
     feature_distance: tuple[float, float] = (0.0, 0.25)

@@ -70,6 +70,10 @@ class PipelineConfig:
             raise ValueError("PipelineConfig.onpolicy_trials and onpolicy_steps must be >= 0")
         if self.fitted_trials < 0:
             raise ValueError("PipelineConfig.fitted_trials must be >= 0 (0 skips them)")
+        for name in ("fitted_feature_share", "fitted_share"):
+            # Checked here, not hours later when the stage builds its CollectConfig.
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"PipelineConfig.{name} must be in [0, 1]")
         if self.onpolicy_rounds < 1:
             raise ValueError("PipelineConfig.onpolicy_rounds must be >= 1 (0 trials skip them)")
 
