@@ -138,15 +138,18 @@ def _policy_record(root: Path) -> dict:
         raise ValueError(f"{root / POLICY_FILE} is corrupt: {exc}") from exc
 
 
+def _config_of(record: dict, root: Path, device: str) -> PolicyConfig:
+    try:
+        return PolicyConfig(**{**record.get("config", {}), "device": device})
+    except TypeError as exc:  # an unknown or missing field
+        raise ValueError(f"{root}: {POLICY_FILE} does not fit: {exc}") from exc
+
+
 def policy_config(path: str | Path | None = None, device: str = "cpu") -> PolicyConfig:
     """The inference settings of a policy directory (its policy.json; the defaults where
     it has none), without loading its weights; the shipped default when ``path`` is None."""
-    try:
-        return PolicyConfig(
-            **{**_policy_record(_policy_root(path)).get("config", {}), "device": device}
-        )
-    except TypeError as exc:  # an unknown or missing field
-        raise ValueError(f"{path or DEFAULT_MODEL}: {POLICY_FILE} does not fit: {exc}") from exc
+    root = _policy_root(path)
+    return _config_of(_policy_record(root), root, device)
 
 
 @dataclass
@@ -286,7 +289,7 @@ class PreAffordPolicy:
         default when ``path`` is None. Weights are safetensors: nothing is executed."""
         root = _policy_root(path)
         settings = _policy_record(root)
-        cfg = config or policy_config(root, device)
+        cfg = config or _config_of(settings, root, device)
         pre = load_module(root / "pregrasp", action="push", device=device)
         gr = load_module(root / "grasp", action="grasp", device=device)
         return cls(pre, gr, cfg, settings.get("meta", {}))
