@@ -216,6 +216,10 @@ def train_pregrasp_cmd(
     verify: Annotated[
         bool, typer.Option(help="Execute the grasp after every relay success to confirm it.")
     ] = True,
+    collision_check: Annotated[
+        bool,
+        typer.Option(help="Relay c2_hat scores colliding grasps 0, as the policy's does."),
+    ] = False,
     workers: Annotated[int, typer.Option(help="Verification processes (0 = all cores).")] = 0,
 ) -> None:
     """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1."""
@@ -230,7 +234,11 @@ def train_pregrasp_cmd(
             grasp_model,
             out,
             replace(cfg, value_loss=value_loss),
-            RelayConfig(unsafe_reward=unsafe_reward, verify_successes=verify),
+            RelayConfig(
+                unsafe_reward=unsafe_reward,
+                verify_successes=verify,
+                collision_check=collision_check,
+            ),
             workers=workers,
         )
     )

@@ -22,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
-from preafford.config import DEFAULT_SIM
 from preafford.geometry import ObjectSpec, SceneSpec
 from preafford.learning.checkpoint import load_module, save_module
 from preafford.learning.networks import (
@@ -37,16 +35,12 @@ from preafford.learning.networks import (
 from preafford.learning.pointnet2 import Hierarchy, build_hierarchy
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, observe, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
-from preafford.sim.gripper import swept_hits
 from preafford.sim.sampling import PUSH_LENGTH_MEAN, PUSH_LENGTH_RANGE, PUSH_LENGTH_STD
-from preafford.sim.screen import push_hazard
+from preafford.sim.screen import grasp_hits, push_hazard
 
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
 POLICY_FILE = "policy.json"
-#: Observed points farther than this (m) from a grasp's contact are not collision-checked:
-#: the open gripper swept 0.08 m back reaches < 0.22 m from its grasp point.
-COLLISION_CHECK_RADIUS = 0.25
 #: The paper's settings (Table II). Its baselines (ii) and (iii) change the pre-grasp
 #: action of "Ours w/o closed-loop" (one push) and are run like it; the same two inside
 #: the closed loop (up to max_steps pushes, as "Ours") carry LOOP_SUFFIX.
@@ -401,7 +395,7 @@ class PreAffordPolicy:
             values = rotate_actions(module.action_space.name, flat, back).reshape(values.shape)
         values = values.cpu().numpy()
         if module.action_space.name == "grasp" and self.config.collision_check:
-            scores = scores * (self._grasp_hits(enc.obs, idx.cpu().numpy(), values) == 0)
+            scores = scores * (grasp_hits(enc.obs.points, idx.cpu().numpy(), values) == 0)
         out = [
             make(
                 int(idx[j]),
@@ -413,22 +407,6 @@ class PreAffordPolicy:
             for k in range(m)
         ]
         return sorted(out, key=lambda s: -s.score)
-
-    def _grasp_hits(self, obs: Observation, idx: np.ndarray, euler: np.ndarray) -> np.ndarray:
-        """(K,) point indices, (K, m, 3) world Euler angles -> (K, m) observed points in
-        the swept gripper volume of each grasp (see PolicyConfig.collision_check)."""
-        k, m = euler.shape[:2]
-        rot = Rotation.from_euler("xyz", euler.reshape(-1, 3)).as_matrix().reshape(k, m, 3, 3)
-        pts = obs.points.astype(np.float64)
-        hits = np.zeros((k, m), np.int64)
-        for j, i in enumerate(idx):
-            # Only points within the gripper's reach of this contact can be hit.
-            near = pts[np.linalg.norm(pts - pts[i], axis=1) < COLLISION_CHECK_RADIUS]
-            origins = np.repeat(pts[i][None], m, axis=0)
-            hits[j] = swept_hits(
-                DEFAULT_SIM.gripper, near, rot[j], origins, DEFAULT_SIM.grasp.pregrasp_distance
-            )
-        return hits
 
     def push_proposals_at(
         self, obs: Observation, point_indices, m: int | None = None

@@ -94,6 +94,51 @@ def test_push_starting_behind_the_wall_face_is_caught(wall):
     assert not out.safe
 
 
+def test_a_wall_seen_only_above_the_gripper_is_taken_as_solid_below(wall):
+    """The object hides a wall's foot from the camera; what is seen of it higher up still
+    stands in the gripper's way (the screen's height-field reading of the scene)."""
+    from dataclasses import replace
+
+    f = wall.feature("wall")
+    a = np.asarray(f.approach)
+    # A wall twice as tall, so that a band of it lies above everything the gripper sweeps.
+    boxes = tuple(
+        replace(
+            b,
+            center=(*b.center[:2], b.center[2] + b.half_size[2]),
+            half_size=(*b.half_size[:2], 2 * b.half_size[2]),
+        )
+        if b.role == "wall"
+        else b
+        for b in wall.boxes
+    )
+    tall = replace(wall, boxes=boxes)
+    obj = slab(4)
+    centre = np.asarray(f.entry[:2]) - a * (obj.extents[0] / 2 + 0.002)
+    state = resting(obj, x=centre[0], y=centre[1])
+    action = _rear_push(tall, obj, state, (-a[0], -a[1]), 0.10)
+    obs = observe(tall, obj, state, 0)
+    top = tall.table_top + 0.19  # above the palm at the start (0.17 m), approach included
+    keep = obs.is_object | (obs.points[:, 2] > top)
+    assert (~obs.is_object & keep).sum() > 10  # the wall's upper band is seen
+    hazard = push_hazard(obs.points[keep], obs.is_object[keep], action.contact, action.displacement)
+    assert hazard == "start_collides"
+    _, out = push(tall, obj, state, action)
+    assert not out.safe
+
+
+def test_solid_below_copies_each_point_down_to_the_floor():
+    from preafford.sim.screen import solid_below
+
+    pts = np.array([[0.0, 0.0, 0.10], [0.5, 0.0, 0.035], [1.0, 0.0, -0.2]])
+    out = solid_below(pts, floor=0.0, step=0.02)
+    assert np.array_equal(out[:3], pts)  # the seen points first, unchanged
+    col = out[3:][out[3:, 0] == 0.0][:, 2]
+    assert np.allclose(np.sort(col), [0.0, 0.02, 0.04, 0.06, 0.08])
+    assert np.allclose(np.sort(out[3:][out[3:, 0] == 0.5][:, 2]), [0.0, 0.015])
+    assert not np.any(out[3:, 0] == 1.0)  # below the floor: nothing to fill
+
+
 def test_screen_rejects_degenerate_input():
     pts = np.zeros((4, 3))
     with pytest.raises(ValueError, match="object points"):

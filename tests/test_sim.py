@@ -236,3 +236,12 @@ def test_swept_gripper_volume_sees_a_table_under_the_fingertips():
     above = np.array([[0.0, 0.0, cfg.finger_length - cfg.tip_z + cfg.palm_size[2] + 0.05]])
     assert swept_hits(cfg, above, side, np.zeros((1, 3)), 0.08)[0] == 1
     assert swept_hits(cfg, above, side, np.zeros((1, 3)), 0.0)[0] == 0
+    # A clearance grows the boxes across the approach only: a point 1 cm beyond the palm's
+    # end is hit with 2 cm of clearance, a point 1 cm under the fingertips never is.
+    beside = np.array([[0.0, cfg.palm_size[1] / 2 + 0.01, 0.0]])
+    level = cfg.tip_z - cfg.finger_length - cfg.palm_size[2] / 2  # mid-palm, on its axis
+    beside[0, 2] = -level  # the pose points down (z flipped)
+    assert swept_hits(cfg, beside, side, np.zeros((1, 3)), 0.0)[0] == 0
+    assert swept_hits(cfg, beside, side, np.zeros((1, 3)), 0.0, clearance=0.02)[0] == 1
+    under = np.array([[0.0, 0.0, -(cfg.tip_z + 0.01)]])
+    assert swept_hits(cfg, under, side, np.zeros((1, 3)), 0.0, clearance=0.02)[0] == 0

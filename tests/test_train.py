@@ -3,6 +3,7 @@ determinism, relay labels and the policy built from the result."""
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -193,6 +194,68 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
         train_pregrasp(
             [datasets / "pre"], other / "module", tmp_path / "pre", tiny("push"), progress=False
         )
+    # ... and so would labels whose c2_hat was computed by another rule.
+    assert stored["c2_rule"] == {"top_points": 10, "proposals": 10, "collision_check": False}
+    with pytest.raises(ValueError, match=r"another c2_hat rule \(collision_check=False; now"):
+        train_pregrasp(
+            [datasets / "pre"],
+            out / "module",
+            tmp_path / "pre",
+            tiny("push"),
+            RelayConfig(collision_check=True),
+            progress=False,
+        )
+
+
+def test_relay_c2_hat_with_the_collision_check_zeroes_grasps_through_observed_points():
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.networks import Module, input_features
+    from preafford.learning.pointnet2 import build_hierarchy
+    from preafford.learning.train import graspability
+    from preafford.sim import observe, place
+    from preafford.sim.camera import CameraConfig, network_frame
+    from preafford.sim.screen import grasp_hits
+
+    torch.manual_seed(3)
+    module = Module(ModuleConfig(action="grasp", backbone=TINY)).eval()
+    clouds = []
+    for seed in (1, 2):  # flat tablets on the table: most random grasps hit it
+        scene, obj = make_scene("edge", seed), make_object("tablet", seed)
+        state = place(scene, obj, seed=seed)
+        obs = observe(scene, obj, state, seed=seed, config=CameraConfig(n_points=512))
+        clouds.append(obs)
+    xyz = torch.from_numpy(
+        np.stack([o.points - network_frame(o) for o in clouds]).astype(np.float32)
+    )
+    nrm = torch.from_numpy(np.stack([o.normals for o in clouds]).astype(np.float32))
+    obj = torch.from_numpy(np.stack([o.is_object for o in clouds]))
+    h = build_hierarchy(xyz, TINY)
+    feats = input_features(nrm, obj)
+    cfg = RelayConfig(top_points=4, proposals=6)
+
+    def c2(check: bool) -> torch.Tensor:
+        gen = torch.Generator().manual_seed(7)
+        with torch.no_grad():
+            relay = replace(cfg, collision_check=check)
+            return graspability(module, xyz, feats, h, obj, relay, gen)
+
+    plain, checked = c2(False), c2(True)
+    # The same proposals, rescored by hand: C2 where the sweep is clear, else 0.
+    with torch.no_grad():
+        f = module.features(xyz, feats, h)
+        a = torch.where(obj, module.affordance(f, xyz), torch.full_like(obj, -1.0, dtype=f.dtype))
+        top = a.topk(4, dim=1).indices
+        rows = torch.arange(2)[:, None]
+        fk, pk = f[rows, top].reshape(-1, f.shape[-1]), xyz[rows, top].reshape(-1, 3)
+        props = module.propose(fk, pk, 6, torch.Generator().manual_seed(7))
+        c = module.critic(fk, pk, props).view(2, 4, 6).numpy()
+        euler = module.action_space.decode(props).view(2, 4, 6, 3).numpy()
+    for b in range(2):
+        hits = grasp_hits(xyz[b].numpy(), top[b].numpy(), euler[b])
+        assert (hits > 0).any()
+        assert checked[b].item() == pytest.approx(float((c[b] * (hits == 0)).mean()), abs=1e-6)
+        assert plain[b].item() == pytest.approx(float(c[b].mean()), abs=1e-6)
+        assert checked[b] < plain[b]
 
 
 def test_verification_executes_the_grasp_and_refutes_failed_successes(
@@ -465,6 +528,7 @@ def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
     from preafford.policy import PolicyConfig
     from preafford.sim import observe, place
     from preafford.sim.camera import CameraConfig
+    from preafford.sim.screen import grasp_hits
 
     torch.manual_seed(1)
     mods = [Module(ModuleConfig(action=a, backbone=TINY)) for a in ("push", "grasp")]
@@ -474,9 +538,8 @@ def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
     on = PreAffordPolicy(*mods, PolicyConfig(n_points=512)).grasp_proposals_at(obs, idx)
     off = PreAffordPolicy(*mods, PolicyConfig(n_points=512, collision_check=False))
     raw = {(g.point_index, g.euler): g.score for g in off.grasp_proposals_at(obs, idx)}
-    policy = PreAffordPolicy(*mods, PolicyConfig(n_points=512))
     hits = [
-        policy._grasp_hits(obs, np.array([g.point_index]), np.array([[g.euler]]))[0, 0] for g in on
+        grasp_hits(obs.points, np.array([g.point_index]), np.array([[g.euler]]))[0, 0] for g in on
     ]
     # A flat tablet on the table: most random grasps put a finger into the table.
     assert sum(h > 0 for h in hits) > len(hits) // 2

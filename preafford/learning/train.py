@@ -63,6 +63,7 @@ from preafford.learning.networks import (
 )
 from preafford.learning.pointnet2 import Hierarchy, PointNet2Config, build_hierarchy, collate
 from preafford.progress import tqdm
+from preafford.sim.screen import grasp_hits
 
 #: Shapes with shape % VAL_MODULO == VAL_REMAINDER are held out for validation.
 VAL_MODULO = 5
@@ -118,6 +119,16 @@ class RelayConfig:
     verify_successes: bool = False
     #: Points of the verification's observation (the policy's inference resolution).
     verify_points: int = 4096
+    #: Score 0 for every grasp proposal of c2_hat whose open gripper, swept along its
+    #: approach, passes through observed points: the policy's own c2_hat
+    #: (PolicyConfig.collision_check), so that C1 learns to raise the score the closed
+    #: loop stops on. Without it c2_hat over-scores grasps with a finger in the table
+    #: (on 400 training pushes it averaged 0.27 after the push against 0.07 with the
+    #: check; Spearman 0.25 to the policy's c2_hat, 0.90 with the check). Measured and
+    #: not adopted: relabelled so, the default data kept 161 verified successes of 341
+    #: (against 270 of 1,256) and Ours fell from 37.3 / 26.7 % to 29.3 / 16.7 % (seed 0).
+    #: False: the paper's eq. 3 as written.
+    collision_check: bool = False
 
     def __post_init__(self) -> None:
         if self.top_points < 1 or self.proposals < 1:
@@ -128,6 +139,10 @@ class RelayConfig:
             )
 
 
+#: The RelayConfig fields that change a relay label's c2_hat (a labels file made with
+#: others is not resumed), and their value in files written before they were stored.
+C2_RULE_FIELDS = ("top_points", "proposals", "collision_check")
+LEGACY_C2_RULE = {"collision_check": False}
 #: Regression losses of a value critic (TrainConfig.value_loss).
 VALUE_LOSSES = {
     "l1": lambda raw, y: (raw - y).abs().mean(),
@@ -763,6 +778,13 @@ def graspability(
     fk, pk = f[rows, top].reshape(-1, f.shape[-1]), xyz[rows, top].reshape(-1, 3)
     props = module.propose(fk, pk, cfg.proposals, gen)
     c = module.critic(fk, pk, props)  # (B*k, m)
+    if cfg.collision_check:
+        # Decoded in the clouds' own frame (a turn about the vertical and a shift of the
+        # world), which is all the sweep needs.
+        euler = module.action_space.decode(props).view(len(xyz), k, cfg.proposals, -1)
+        pts, idx, e = xyz.cpu().numpy(), top.cpu().numpy(), euler.cpu().numpy()
+        free = np.stack([grasp_hits(pts[b], idx[b], e[b]) == 0 for b in range(len(xyz))])
+        c = c * torch.from_numpy(free.reshape(c.shape)).to(c)
     return c.view(xyz.shape[0], -1).mean(-1)
 
 
@@ -1012,6 +1034,7 @@ def train_pregrasp(
     out.mkdir(parents=True, exist_ok=True)
     labels_file = out / "relay_labels.json"
     weights = hashlib.sha256(checkpoint_paths(grasp_model)[0].read_bytes()).hexdigest()
+    rule = {k: getattr(relay, k) for k in C2_RULE_FIELDS}
     if labels_file.exists():
         stored = json.loads(labels_file.read_text())
         if isinstance(stored, dict) and stored.get("grasp_model_sha256") != weights:
@@ -1020,6 +1043,15 @@ def train_pregrasp(
                 f"{labels_file} holds relay labels of another grasp module than {grasp_model}; "
                 "use a new --out"
             )
+        # Files from before the rule was stored were all labelled without the check.
+        had = {**LEGACY_C2_RULE, **(stored.get("c2_rule", {}) if isinstance(stored, dict) else {})}
+        changed = [k for k, v in rule.items() if had.get(k, v) != v]
+        if changed:
+            raise ValueError(
+                f"{labels_file} holds relay labels made with another c2_hat rule "
+                f"({', '.join(f'{k}={had[k]}' for k in changed)}; now "
+                f"{', '.join(f'{k}={rule[k]}' for k in changed)}); use a new --out"
+            )
         labels = stored["labels"] if isinstance(stored, dict) else stored
     else:
         labels = []
@@ -1027,7 +1059,8 @@ def train_pregrasp(
 
     def write(rows: list[dict]) -> None:
         tmp = labels_file.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps({"grasp_model_sha256": weights, "labels": rows}))
+        record = {"grasp_model_sha256": weights, "c2_rule": rule, "labels": rows}
+        tmp.write_text(json.dumps(record))
         tmp.replace(labels_file)
 
     if any(m["index"] not in done for m in TrialStore(dirs).meta):

@@ -178,6 +178,7 @@ def swept_hits(
     margin: float = 0.002,
     opening: float | None = None,
     slide: float | np.ndarray = 0.0,
+    clearance: float = 0.0,
 ) -> np.ndarray:
     """How many ``points`` (N, 3) lie inside the volume the gripper sweeps while it
     approaches each pose: fingers ``opening`` apart (default ``max_opening``: a grasp) and
@@ -186,7 +187,9 @@ def swept_hits(
     ``rotations`` (M, 3, 3) (columns: gripper x, closing y, approach z in the world) and
     ``origins`` (M, 3). Boxes are shrunk by ``margin`` (m) so points on a pad's surface
     do not count. Returns (M,) counts; a motion with hits would start in, or run into,
-    what was seen.
+    what was seen. ``clearance`` (m) grows every box across the approach (along the
+    gripper's x and y) on each side: sparse points of a surface the gripper only grazes
+    fall between them.
 
     The fingertip chamfer is ignored (the finger is taken as its bounding box), which
     errs on the side of a collision."""
@@ -200,18 +203,21 @@ def swept_hits(
     half_open = (cfg.max_opening if opening is None else opening) / 2
     px, py, pz = cfg.palm_size
     m = margin
+    g = m - clearance  # the across-approach shrink
+    # Closed fingers (opening 0) touch: they stay one box, grown on its outer faces only.
+    inner = half_open + g if half_open > 0 else -math.inf
     in_finger = (
-        (x > -cfg.finger_width / 2 + m)
-        & (x < cfg.finger_width / 2 + reach - m)
-        & (np.abs(y) > half_open + m)
-        & (np.abs(y) < half_open + cfg.finger_thickness - m)
+        (x > -cfg.finger_width / 2 + g)
+        & (x < cfg.finger_width / 2 + reach - g)
+        & (np.abs(y) > inner)
+        & (np.abs(y) < half_open + cfg.finger_thickness - g)
         & (z > z_base - approach_distance + m)
         & (z < cfg.tip_z - m)
     )
     in_palm = (
-        (x > -px / 2 + m)
-        & (x < px / 2 + reach - m)
-        & (np.abs(y) < py / 2 - m)
+        (x > -px / 2 + g)
+        & (x < px / 2 + reach - g)
+        & (np.abs(y) < py / 2 - g)
         & (z > z_base - pz - approach_distance + m)
         & (z < z_base - m)
     )

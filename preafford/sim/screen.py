@@ -1,6 +1,7 @@
-"""Screening a push on an observation, before it runs: what a robot can tell from its
+"""Screening actions on an observation, before they run: what a robot can tell from its
 segmented point cloud alone that a push would end unsafely (an extension, not in the
-paper; off-switch ``PolicyConfig.push_screen``).
+paper; off-switch ``PolicyConfig.push_screen``), and which grasps would sweep the open
+gripper through what is seen (:func:`grasp_hits`, ``PolicyConfig.collision_check``).
 
 A push (eq. 1) lowers the closed, fingers-down gripper behind the contact point, slides it
 horizontally until it meets the object and then ``|dx|`` further, and lifts it. Three
@@ -16,7 +17,12 @@ things seen in the points make it unsafe, and each is checked:
 
 The gripper is taken as its bounding boxes (:func:`preafford.sim.gripper.swept_hits`), and
 the object is assumed to travel with the gripper after contact; both err towards calling a
-push unsafe. The tables and features are never special-cased: only points are read.
+push unsafe. What is seen of the scene is taken as solid down to the fingertips' height (a
+height field, as a tabletop scene is): the foot of a wall behind a lying object, or the
+ramp under a push up a slope, is hidden from the camera by the object itself, and a
+push there was screened clear and then pressed the wall (23 of the 60 unsafe pushes of
+the shipped model's first 270 Table II episodes were such wall pushes). The tables and
+features are never special-cased: only points are read.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import math
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.sim.gripper import swept_hits
@@ -48,6 +55,20 @@ SUPPORT_RISE = 0.02
 SUPPORT_MARGIN = 0.02
 #: Fewer support points than this (none seen near the object) is not evidence of a fall.
 MIN_SUPPORT_POINTS = 8
+#: Points farther than this (m) from a grasp's contact are not collision-checked: the open
+#: gripper swept back along its approach from the pre-grasp pose reaches < 0.22 m from it.
+GRASP_CHECK_RADIUS = 0.25
+#: Scene points are copied this far apart (m) down their columns (see the module
+#: docstring): finer than the gripper's thinnest part, the 0.02 m finger.
+SOLID_STEP = 0.01
+#: The gripper's boxes are grown by this (m) across its approach against scene points: an
+#: environment surface in the crop holds a point every ~0.02 m, so a palm end grazing a
+#: wall's top edge (measured: 119 N on the wall, the edge within 2 mm of the palm) lay
+#: between them.
+CLEARANCE = 0.02
+#: Horizontal reach (m) of the gripper around its origin: only scene points this close to
+#: a push's start or sliding path can be hit.
+PUSH_REACH = 0.15 + CLEARANCE
 HAZARDS = ("start_collides", "path_collides", "falls")
 #: Each hazard in words (for the explorer and reports).
 HAZARD_TEXT = {
@@ -55,6 +76,28 @@ HAZARD_TEXT = {
     "path_collides": "the gripper's path runs into the scene",
     "falls": "the object would be carried past the support seen under it",
 }
+
+
+def near_path(points: np.ndarray, origin: np.ndarray, u: np.ndarray, slide: float) -> np.ndarray:
+    """The ``points`` within PUSH_REACH (horizontally) of the segment a push's gripper
+    origin slides along: from ``origin`` ``slide`` metres along the unit vector ``u``."""
+    rel = points[:, :2] - origin[:2]
+    along = np.clip(rel @ u[:2], 0.0, slide)
+    return points[np.linalg.norm(rel - along[:, None] * u[:2], axis=1) < PUSH_REACH]
+
+
+def solid_below(points: np.ndarray, floor: float, step: float = SOLID_STEP) -> np.ndarray:
+    """``points`` (N, 3) and, under each one above ``floor``, copies every ``step`` down to
+    it: the seen surface taken as the top of solid matter (see the module docstring)."""
+    tall = points[points[:, 2] > floor]
+    if not len(tall):
+        return points
+    n = np.ceil((tall[:, 2] - floor) / step).astype(np.int64)
+    copies = np.repeat(tall, n, axis=0)
+    # 1..n_i steps down under point i
+    k = np.arange(len(copies)) - np.repeat(np.cumsum(n) - n, n) + 1
+    copies[:, 2] = np.maximum(copies[:, 2] - k * step, floor)
+    return np.vstack([points, copies])
 
 
 def beyond_support(
@@ -101,10 +144,19 @@ def push_hazard(
     rot = fingers_down(u).as_matrix()[None]
     org = origin[None]
     approach = cfg.push.approach_height
-    if swept_hits(cfg.gripper, pts, rot, org, approach, opening=0.0)[0]:
-        return "start_collides"
     slide = gap + length
-    if len(scene) and swept_hits(cfg.gripper, scene, rot, org, 0.0, opening=0.0, slide=slide)[0]:
+    solid = solid_below(near_path(scene, origin, u, slide), origin[2] - cfg.gripper.tip_z)
+    # Scene points are checked with a clearance (they are sparse); object points without
+    # (the fingers start only start_gap behind the object).
+    if (
+        swept_hits(cfg.gripper, obj, rot, org, approach, opening=0.0)[0]
+        or swept_hits(cfg.gripper, solid, rot, org, approach, opening=0.0, clearance=CLEARANCE)[0]
+    ):
+        return "start_collides"
+    path = swept_hits(
+        cfg.gripper, solid, rot, org, 0.0, opening=0.0, slide=slide, clearance=CLEARANCE
+    )
+    if len(solid) and path[0]:
         return "path_collides"
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
@@ -112,3 +164,22 @@ def push_hazard(
     if len(scene) and beyond_support(scene, bottom, centre, target) > -SUPPORT_MARGIN:
         return "falls"
     return ""
+
+
+def grasp_hits(
+    points: np.ndarray, contacts: np.ndarray, euler: np.ndarray, cfg: SimConfig = DEFAULT_SIM
+) -> np.ndarray:
+    """Observed points (N, 3) in the volume the open gripper sweeps approaching each grasp:
+    ``contacts`` (K,) point indices, ``euler`` (K, m, 3) xyz Euler angles in the points'
+    frame (any frame that keeps the vertical: a turn about it and a shift are fine) ->
+    (K, m) counts; a grasp with hits starts in, or runs into, what is seen."""
+    pts = np.asarray(points, np.float64)
+    e = np.asarray(euler, np.float64)
+    k, m = e.shape[:2]
+    rot = Rotation.from_euler("xyz", e.reshape(-1, 3)).as_matrix().reshape(k, m, 3, 3)
+    hits = np.zeros((k, m), np.int64)
+    for j, i in enumerate(np.asarray(contacts, np.int64)):
+        near = pts[np.linalg.norm(pts - pts[i], axis=1) < GRASP_CHECK_RADIUS]
+        origins = np.repeat(pts[i][None], m, axis=0)
+        hits[j] = swept_hits(cfg.gripper, near, rot[j], origins, cfg.grasp.pregrasp_distance)
+    return hits
