@@ -19,10 +19,11 @@ The gripper is taken as its bounding boxes (:func:`preafford.sim.gripper.swept_h
 the object is assumed to travel with the gripper after contact; both err towards calling a
 push unsafe. What is seen of the scene is taken as solid down to the fingertips' height (a
 height field, as a tabletop scene is): the foot of a wall behind a lying object, or the
-ramp under a push up a slope, is hidden from the camera by the object itself, and a
-push there was screened clear and then pressed the wall (23 of the 60 unsafe pushes of
-the shipped model's first 270 Table II episodes were such wall pushes). The tables and
-features are never special-cased: only points are read.
+ramp under a push up a slope, is hidden from the camera by the object itself. Against
+scene points the boxes are also grown by CLEARANCE across the approach. The two rules cut
+the unsafe endings of the shipped model's 270 Table II episodes (README, Evaluation) from
+60 (23 of them pushes at the wall the screen had passed) to 25. The tables and features
+are never special-cased: only points are read.
 """
 
 from __future__ import annotations
