@@ -220,6 +220,9 @@ def train_pregrasp_cmd(
         bool,
         typer.Option(help="Relay c2_hat scores colliding grasps 0, as the policy's does."),
     ] = False,
+    verified_gain_only: Annotated[
+        bool, typer.Option(help="Only verified pushes keep a positive C1 target (needs --verify).")
+    ] = False,
     workers: Annotated[int, typer.Option(help="Verification processes (0 = all cores).")] = 0,
 ) -> None:
     """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1."""
@@ -238,6 +241,7 @@ def train_pregrasp_cmd(
                 unsafe_reward=unsafe_reward,
                 verify_successes=verify,
                 collision_check=collision_check,
+                verified_gain_only=verified_gain_only,
             ),
             workers=workers,
         )

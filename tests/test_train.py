@@ -164,6 +164,33 @@ def test_an_unsafe_push_is_rewarded_below_one_that_does_nothing():
         RelayConfig(unsafe_reward=0.5)
 
 
+def test_verified_gain_only_keeps_positive_targets_for_verified_pushes_alone():
+    from preafford.learning.train import label_outcome
+
+    safe = {"safe": True, "observed_after": True, "gripper_object_displacement": 0.0}
+    safe["yaw_change"] = 0.0
+    cfg = RelayConfig(verify_successes=True, verified_gain_only=True)
+    plain = RelayConfig(verify_successes=True)
+
+    def row(before, after, success, verified=None):
+        r = {"c2_before": before, "c2_after": after, "success": success}
+        return r if verified is None else {**r, "verified": verified}
+
+    small_rise = row(0.1, 0.4, False)  # below the 0.4 bar: never verified
+    assert label_outcome(safe, small_rise, plain) == (pytest.approx(0.3), False)
+    assert label_outcome(safe, small_rise, cfg) == (0.0, False)
+    drop = row(0.6, 0.2, False)  # a loss stays a loss
+    assert label_outcome(safe, drop, cfg) == (pytest.approx(-0.4), False)
+    confirmed = row(0.0, 0.9, True, verified=True)
+    assert label_outcome(safe, confirmed, cfg) == (pytest.approx(0.9), True)
+    refuted = row(0.1, 0.9, True, verified=False)  # its c2_after counts as 0
+    assert label_outcome(safe, refuted, cfg) == (pytest.approx(-0.1), False)
+    fell = {**safe, "safe": False}
+    assert label_outcome(fell, confirmed, cfg)[0] == cfg.unsafe_reward
+    with pytest.raises(ValueError, match="verified_gain_only needs verify_successes"):
+        RelayConfig(verified_gain_only=True)
+
+
 def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
     out, _ = grasp_run
     summary = train_pregrasp(

@@ -129,10 +129,20 @@ class RelayConfig:
     #: (against 270 of 1,256) and Ours fell from 37.3 / 26.7 % to 29.3 / 16.7 % (seed 0).
     #: False: the paper's eq. 3 as written.
     collision_check: bool = False
+    #: With verify_successes: a safe push that was not verified (its c2_hat rose by 0.4 or
+    #: less, so it never met the simulator) keeps no positive reward: C1 is taught only
+    #: the gains a grasp confirmed and the losses, not the small rises of an over-confident
+    #: c2_hat. False: eq. 8 for every push.
+    verified_gain_only: bool = False
 
     def __post_init__(self) -> None:
         if self.top_points < 1 or self.proposals < 1:
             raise ValueError("RelayConfig.top_points and proposals must be >= 1")
+        if self.verified_gain_only and not self.verify_successes:
+            raise ValueError(
+                "RelayConfig.verified_gain_only needs verify_successes=True: without the "
+                "verification no gain is confirmed"
+            )
         if not -1.0 <= self.unsafe_reward <= 0.0:
             raise ValueError(
                 f"RelayConfig.unsafe_reward must lie in [-1, 0], got {self.unsafe_reward}"
@@ -901,7 +911,10 @@ def label_outcome(meta: dict, row: dict, cfg: RelayConfig) -> tuple[float, bool]
     refuted = cfg.verify_successes and row.get("verified") is False
     after = 0.0 if refuted else float(row["c2_after"])
     success = bool(row["success"]) and not refuted
-    return push_reward(meta, float(row["c2_before"]), after, cfg), success
+    reward = push_reward(meta, float(row["c2_before"]), after, cfg)
+    if cfg.verified_gain_only and not success:
+        reward = min(reward, 0.0)
+    return reward, success
 
 
 @dataclass(frozen=True)
