@@ -132,7 +132,9 @@ class RelayConfig:
     #: With verify_successes: a safe push that was not verified (its c2_hat rose by 0.4 or
     #: less, so it never met the simulator) keeps no positive reward: C1 is taught only
     #: the gains a grasp confirmed and the losses, not the small rises of an over-confident
-    #: c2_hat. False: eq. 8 for every push.
+    #: c2_hat. Measured and not adopted: retrained so on the shipped data, C1's held-out
+    #: AUC on successful pushes rose from 0.64 to 0.69, but Ours fell from 40.0 / 25.0 %
+    #: to 29.3 / 21.7 % (seed 0). False: eq. 8 for every push.
     verified_gain_only: bool = False
 
     def __post_init__(self) -> None:
