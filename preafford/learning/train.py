@@ -134,7 +134,7 @@ class RelayConfig:
     #: the gains a grasp confirmed and the losses, not the small rises of an over-confident
     #: c2_hat. Measured and not adopted: retrained so on the shipped data, C1's held-out
     #: AUC on successful pushes rose from 0.64 to 0.69, but Ours fell from 40.0 / 25.0 %
-    #: to 29.3 / 21.7 % (seed 0). False: eq. 8 for every push.
+    #: to 29.3 / 21.7 % (seed 0; seed 1: 24.0 / 20.0 -> 22.7 / 10.0). False: eq. 8.
     verified_gain_only: bool = False
 
     def __post_init__(self) -> None:
