@@ -154,10 +154,10 @@ def push_hazard(
         or swept_hits(cfg.gripper, solid, rot, org, approach, opening=0.0, clearance=CLEARANCE)[0]
     ):
         return "start_collides"
-    path = swept_hits(
+    slid = swept_hits(
         cfg.gripper, solid, rot, org, 0.0, opening=0.0, slide=slide, clearance=CLEARANCE
     )
-    if len(solid) and path[0]:
+    if slid[0]:
         return "path_collides"
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
