@@ -283,7 +283,9 @@ class Controller:
     ) -> None:
         """``recording`` (from read_session): start by browsing it instead of building
         (scene, category, seed)."""
-        self.policy = policy
+        # The explorer and its recordings know pushes and grasps: the wall pivot module (an
+        # extension, evaluated by `preafford evaluate`) stays off here.
+        self.policy = policy.with_config(pivot=False) if policy.config.pivot else policy
         self.recordings_dir = Path(recordings_dir)
         self.meta = dict(meta or {})
         self._lock = threading.RLock()

@@ -65,7 +65,7 @@ def bench_sim_cmd(
 
 @app.command()
 def collect(
-    kind: Annotated[str, typer.Argument(help="grasp or pregrasp")],
+    kind: Annotated[str, typer.Argument(help="grasp, pregrasp or pivot (the wall pivot)")],
     out: Annotated[Path, typer.Option(help="Dataset directory (created, or resumed).")],
     trials: Annotated[int, typer.Option(help="Number of trials (indices start..start+N-1).")],
     scenes: Annotated[str, typer.Option(help="Comma-separated training scenes.")] = "",
@@ -78,11 +78,25 @@ def collect(
     address: Annotated[str, typer.Option(help="Ray cluster address (with --backend ray).")] = "",
     proposal_model: Annotated[
         str,
-        typer.Option(help="Grasp trials: a grasp module whose best proposals are executed."),
+        typer.Option(
+            help="On-policy data: grasp trials, a grasp module whose best proposals are "
+            "executed; pre-grasp trials, a policy directory whose screened pushes are."
+        ),
     ] = "",
     proposal_grasps: Annotated[
         int, typer.Option(help="Grasps per state from --proposal-model's proposals.")
     ] = 4,
+    feature_share: Annotated[
+        float,
+        typer.Option(help="Pre-grasp and pivot trials: share of actions aimed at the feature."),
+    ] = 0.3,
+    prior_pushes: Annotated[
+        int, typer.Option(help="Pre-grasp, with --proposal-model: at most this many pushes first.")
+    ] = 1,
+    explore_share: Annotated[
+        float,
+        typer.Option(help="Pre-grasp, with --proposal-model: share of random clear proposals."),
+    ] = 0.5,
 ) -> None:
     """Collect grasp or pre-grasp trials into sharded, resumable storage."""
     from preafford.learning.collect import CollectConfig
@@ -95,8 +109,15 @@ def collect(
         kw["categories"] = tuple(c.strip() for c in categories.split(",") if c.strip())
     try:
         if proposal_model:
-            kw.update(proposal_model=proposal_model, proposal_grasps=proposal_grasps)
-        cfg = CollectConfig(kind=kind, seed=seed, n_points=points, **kw)
+            kw.update(
+                proposal_model=proposal_model,
+                proposal_grasps=proposal_grasps,
+                prior_pushes=prior_pushes,
+                explore_share=explore_share,
+            )
+        cfg = CollectConfig(
+            kind=kind, seed=seed, n_points=points, feature_share=feature_share, **kw
+        )
         report = run(
             cfg, out, trials, start=start, workers=workers, backend=backend, address=address or None
         )
@@ -224,19 +245,30 @@ def train_pregrasp_cmd(
         bool, typer.Option(help="Only verified pushes keep a positive C1 target (needs --verify).")
     ] = False,
     workers: Annotated[int, typer.Option(help="Verification processes (0 = all cores).")] = 0,
+    init: Annotated[
+        str, typer.Option(help="Fine-tune: start from this pre-grasp module's weights.")
+    ] = "",
 ) -> None:
-    """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1."""
+    """Label pre-grasp trials with the grasp module (relay), then train C1, P1 and A1.
+    Pivot trials (``collect pivot``) train the wall pivot module (C3, P3, A3) instead."""
     from dataclasses import replace
 
+    from preafford.learning.dataset import PREGRASP_ACTIONS, TrialStore
     from preafford.learning.train import RelayConfig, train_pregrasp
 
-    cfg = _train_config("push", steps, affordance_steps, batch, lr, seed, device, backbone)
+    try:
+        kind = TrialStore(data).kind
+    except (OSError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    action = PREGRASP_ACTIONS.get(kind, ("push",))[0]  # other kinds: train_pregrasp refuses
+    cfg = _train_config(action, steps, affordance_steps, batch, lr, seed, device, backbone)
     _report_training(
         lambda: train_pregrasp(
             data,
             grasp_model,
             out,
-            replace(cfg, value_loss=value_loss),
+            replace(cfg, value_loss=value_loss, init=init),
             RelayConfig(
                 unsafe_reward=unsafe_reward,
                 verify_successes=verify,
@@ -294,7 +326,6 @@ def evaluate(
     ] = None,
 ) -> None:
     """The paper's Table II (and Table III with a theta_g sweep); prints Markdown."""
-    from preafford.evaluate import SETTING_LABELS
     from preafford.evaluate import evaluate as run
     from preafford.geometry import SCENES
 
@@ -306,7 +337,7 @@ def evaluate(
             workers,
             seed,
             scenes=[s for s in scenes.split(",") if s] or SCENES,
-            settings=[s for s in settings.split(",") if s] or list(SETTING_LABELS),
+            settings=[s for s in settings.split(",") if s] or None,
             table3_k=None if table3_trials < 0 else table3_trials,
             object_dir=object_dir,
         )

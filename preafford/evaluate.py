@@ -41,6 +41,8 @@ SETTING_LABELS = {
     # Not in the paper: its two baselines inside the closed loop, next to "Ours".
     "random_direction_loop": "Random-direction Push, closed loop",
     "center_point_loop": "Center-point Push, closed loop",
+    # Not in the paper: "Ours" with the wall pivot module (run when the model has one).
+    "preafford_pivot": "Ours + wall pivot (extension)",
 }
 #: Shape seeds of evaluated objects start here (never collected).
 EVAL_SHAPE_OFFSET = 100
@@ -187,14 +189,15 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
         _, state = place_near_random_feature(scene, obj, rng, EVAL_DISTANCE)
         policy = _POLICY.baseline(spec.setting).with_config(theta_g=spec.theta_g)
         run = policy.run(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)))
-        pushes = sum(1 for s in run.steps if type(s.action).__name__ == "Push")
+        kinds = [type(s.action).__name__ for s in run.steps]
         # c2_hat of every observation planned on (the first is the necessity check's).
         c2 = [s.c2_before for s in run.steps]
         return {
             "key": spec.key,
             "success": run.success,
             "pregrasped": run.pregrasped,
-            "pushes": pushes,
+            "pushes": kinds.count("Push"),
+            "pivots": kinds.count("Pivot"),
             "c2_first": c2[0] if c2 else None,
             "c2": [round(float(v), 4) for v in c2],
             "ended": ending(run),
@@ -206,6 +209,7 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
             "success": False,
             "pregrasped": False,
             "pushes": 0,
+            "pivots": 0,
             "c2_first": None,
             "c2": [],
             "ended": "error",
@@ -449,6 +453,15 @@ def object_dir_categories(root: Path) -> list[tuple[str, str, str, str]]:
     return out
 
 
+def default_settings(model: str | None = None) -> list[str]:
+    """Every setting of SETTING_LABELS; the pivot one only when the model has a pivot
+    module."""
+    from preafford.policy import PIVOT_DIR, PIVOT_SETTING, _policy_root
+
+    has_pivot = (_policy_root(model) / PIVOT_DIR).is_dir()
+    return [s for s in SETTING_LABELS if has_pivot or s != PIVOT_SETTING]
+
+
 def evaluate(
     out: Path,
     model: str | None = None,
@@ -456,13 +469,16 @@ def evaluate(
     workers: int = 0,
     seed: int = 0,
     scenes: Iterable[str] = SCENES,
-    settings: Iterable[str] = SETTING_LABELS,
+    settings: Iterable[str] | None = None,
     table3_k: int | None = None,
     thetas: Iterable[float] = THETA_SWEEP,
     object_dir: Path | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run Table II (and Table III unless table3_k == 0); write the JSON tables into OUT."""
+    """Run Table II (and Table III unless table3_k == 0); write the JSON tables into OUT.
+    ``settings`` None: :func:`default_settings` of the model."""
+    if settings is None:
+        settings = default_settings(model)
     scenes, settings = list(scenes), list(settings)
     bad = [s for s in settings if s not in SETTING_LABELS]
     if bad:

@@ -11,6 +11,11 @@ P2 (eq. 3). If c2_hat >= theta_g the object is grasped directly with the best-sc
 (point, proposal); otherwise the top n1 object points by A1 get m1 proposals each from P1
 and the best by C1 is pushed. :meth:`run` repeats this until c2_hat >= theta_g or
 ``max_steps`` pushes were made, then grasps.
+
+The wall pivot (an extension, not in the paper): a policy may hold a third module (A3 /
+P3 / C3, ``pivot/`` in its directory) learned like the push; with ``PolicyConfig.pivot``
+on (the ``preafford_pivot`` setting) its best pivot competes with the best clear push at
+every step of the loop, by the critics' predicted rise of c2_hat.
 """
 
 from __future__ import annotations
@@ -33,9 +38,26 @@ from preafford.learning.networks import (
     rotz,
 )
 from preafford.learning.pointnet2 import Hierarchy, build_hierarchy
-from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, observe, push
+from preafford.sim import (
+    Grasp,
+    GraspOutcome,
+    ObjectState,
+    Pivot,
+    PivotOutcome,
+    Push,
+    PushOutcome,
+    grasp,
+    observe,
+    pivot,
+    push,
+)
 from preafford.sim.camera import CameraConfig, Observation, network_frame
-from preafford.sim.sampling import PUSH_LENGTH_MEAN, PUSH_LENGTH_RANGE, PUSH_LENGTH_STD
+from preafford.sim.sampling import (
+    PUSH_LENGTH_MEAN,
+    PUSH_LENGTH_RANGE,
+    PUSH_LENGTH_STD,
+    observed_pivot_point,
+)
 from preafford.sim.screen import grasp_hits, push_hazard
 
 #: Where the shipped default model lives (package data).
@@ -47,7 +69,12 @@ POLICY_FILE = "policy.json"
 PAPER_SETTINGS = ("no_pregrasp", "random_direction", "center_point", "open_loop", "preafford")
 LOOP_SUFFIX = "_loop"
 LOOP_BASELINES = ("random_direction", "center_point")
-SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES))
+#: "Ours" with the wall pivot module (an extension, not in the paper): needs a policy with
+#: a pivot module (PolicyConfig.pivot on).
+PIVOT_SETTING = "preafford_pivot"
+SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES), PIVOT_SETTING)
+#: The pivot module's directory in a policy directory (optional).
+PIVOT_DIR = "pivot"
 
 
 @dataclass(frozen=True)
@@ -83,6 +110,12 @@ class PolicyConfig:
     #: point (e.g. approaching a flat object's end face with a finger inside the table),
     #: and maximising over proposals finds exactly where it over-scores.
     collision_check: bool = True
+    #: Use the pivot module (the wall pivot, an extension, not in the paper) when the
+    #: policy has one: at each step its best pivot (top n1 object points by A3, m1
+    #: proposals of P3 each, best by C3) competes with the best clear push, by the
+    #: critics' predicted rise of c2_hat (C1 and C3 learn the same reward, eq. 8). False:
+    #: the paper's push alone.
+    pivot: bool = False
     #: Screen pushes on the observation before executing them (preafford.sim.screen, not
     #: in the paper): in C1 order, the first push whose start pose or sliding path hits
     #: observed points, or which would carry the object past the support seen around it,
@@ -148,10 +181,12 @@ def policy_config(path: str | Path | None = None, device: str = "cpu") -> Policy
 
 @dataclass
 class AffordanceMaps:
-    """Per-point scores in [0, 1]: A1 (where to push) and A2 (where to grasp); 0 off the object."""
+    """Per-point scores in [0, 1]: A1 (where to push) and A2 (where to grasp); 0 off the
+    object. ``pivot``: A3 (where to pivot), None without a pivot module."""
 
     pregrasp: np.ndarray
     grasp: np.ndarray
+    pivot: np.ndarray | None = None
 
 
 @dataclass
@@ -167,6 +202,21 @@ class ScoredPush:
     @property
     def action(self) -> Push:
         return Push(self.contact, self.displacement)
+
+
+@dataclass
+class ScoredPivot:
+    """A wall pivot proposal (an extension): the direction from P3 at an object point,
+    pressed at :func:`observed_pivot_point` of it, scored by C3."""
+
+    point_index: int
+    contact: tuple[float, float, float]
+    direction: tuple[float, float]
+    score: float  # C3
+
+    @property
+    def action(self) -> Pivot:
+        return Pivot(self.contact, self.direction)
 
 
 @dataclass
@@ -195,6 +245,8 @@ class Plan:
     best_grasp: ScoredGrasp
     push_proposals: list[ScoredPush] = field(default_factory=list)
     grasp_proposals: list[ScoredGrasp] = field(default_factory=list)
+    #: The pivot module's proposals, best first (empty unless PolicyConfig.pivot is on).
+    pivot_proposals: list[ScoredPivot] = field(default_factory=list)
 
     @property
     def needs_pregrasp(self) -> bool:
@@ -206,8 +258,8 @@ class RunStep:
     """One executed step of :meth:`PreAffordPolicy.run`."""
 
     index: int
-    action: Push | Grasp
-    outcome: PushOutcome | GraspOutcome
+    action: Push | Pivot | Grasp
+    outcome: PushOutcome | PivotOutcome | GraspOutcome
     #: c2_hat of the observation the step was planned on.
     c2_before: float
     #: A push's c2_hat of the next observation (filled in when the next step is planned,
@@ -219,11 +271,11 @@ class RunStep:
 
 @dataclass
 class Run:
-    """A closed-loop episode: pushes, then one grasp."""
+    """A closed-loop episode: pre-grasp actions (pushes, pivots), then one grasp."""
 
     steps: list[RunStep]
     final: GraspOutcome | None
-    pregrasped: bool  # at least one push was made
+    pregrasped: bool  # at least one pre-grasp action was made
 
     @property
     def success(self) -> bool:
@@ -241,6 +293,7 @@ class _Encoded:
     f_grasp: torch.Tensor
     #: The turn (rad) about the vertical from the world-aligned into the network frame.
     turn: float = 0.0
+    f_pivot: torch.Tensor | None = None  # None without a pivot module
 
 
 class PreAffordPolicy:
@@ -254,10 +307,12 @@ class PreAffordPolicy:
         grasp_module: Module,
         config: PolicyConfig | None = None,
         meta: dict | None = None,
+        pivot_module: Module | None = None,
     ) -> None:
         """``pregrasp`` None gives a grasp-only policy (grasp proposals and c2_hat, as the
         on-policy grasp collection uses before a pre-grasp module exists); its A1 map is
-        zero and asking it for pushes raises."""
+        zero and asking it for pushes raises. ``pivot_module``: the wall pivot module (an
+        extension), used when ``config.pivot`` is on."""
         if grasp_module.config.action != "grasp" or (
             pregrasp is not None and pregrasp.config.action != "push"
         ):
@@ -266,10 +321,20 @@ class PreAffordPolicy:
             raise ValueError("both modules must share one backbone layout (one hierarchy)")
         if pregrasp is not None and pregrasp.config.frame != grasp_module.config.frame:
             raise ValueError("both modules must see the same network frame (world or canonical)")
+        if pivot_module is not None and (
+            pivot_module.config.action != "pivot"
+            or pivot_module.config.backbone != grasp_module.config.backbone
+            or pivot_module.config.frame != grasp_module.config.frame
+        ):
+            raise ValueError(
+                "the pivot module must have the pivot action space and share the grasp "
+                "module's backbone layout and network frame"
+            )
         self.config = config or PolicyConfig()
         self.device = torch.device(self.config.device)
         self.pregrasp = None if pregrasp is None else pregrasp.to(self.device).eval()
         self.grasp_module = grasp_module.to(self.device).eval()
+        self.pivot_module = None if pivot_module is None else pivot_module.to(self.device).eval()
         self.meta = meta or {}
         self._cache: _Encoded | None = None
         self._gen = torch.Generator(device=self.device)
@@ -279,14 +344,18 @@ class PreAffordPolicy:
     def load(
         cls, path: str | Path | None = None, config: PolicyConfig | None = None, device: str = "cpu"
     ) -> PreAffordPolicy:
-        """Load a policy directory (``pregrasp/``, ``grasp/``, ``policy.json``); the shipped
-        default when ``path`` is None. Weights are safetensors: nothing is executed."""
+        """Load a policy directory (``pregrasp/``, ``grasp/``, optionally ``pivot/``,
+        ``policy.json``); the shipped default when ``path`` is None. Weights are
+        safetensors: nothing is executed."""
         root = _policy_root(path)
         settings = _policy_record(root)
         cfg = config or _config_of(settings, root, device)
         pre = load_module(root / "pregrasp", action="push", device=device)
         gr = load_module(root / "grasp", action="grasp", device=device)
-        return cls(pre, gr, cfg, settings.get("meta", {}))
+        piv = None
+        if (root / PIVOT_DIR).is_dir():
+            piv = load_module(root / PIVOT_DIR, action="pivot", device=device)
+        return cls(pre, gr, cfg, settings.get("meta", {}), piv)
 
     def save(self, path: str | Path, meta: dict | None = None) -> Path:
         root = Path(path)
@@ -295,6 +364,8 @@ class PreAffordPolicy:
             raise ValueError("a grasp-only policy cannot be saved as a policy directory")
         save_module(root / "pregrasp", self.pregrasp)
         save_module(root / "grasp", self.grasp_module)
+        if self.pivot_module is not None:
+            save_module(root / PIVOT_DIR, self.pivot_module)
         record = {
             "config": {k: v for k, v in asdict(self.config).items() if k != "device"},
             "meta": {**self.meta, **(meta or {})},
@@ -336,6 +407,7 @@ class PreAffordPolicy:
             None if self.pregrasp is None else self.pregrasp.features(xyz, feats, h),
             self.grasp_module.features(xyz, feats, h),
             turn,
+            None if self.pivot_module is None else self.pivot_module.features(xyz, feats, h),
         )
         self._cache = enc
         return enc
@@ -358,8 +430,14 @@ class PreAffordPolicy:
         )
         mask = enc.obj[0]
         zero = torch.zeros_like(a1)
+        a3 = None
+        if self.pivot_module is not None:
+            a3 = self.pivot_module.affordance(enc.f_pivot, enc.xyz)[0]
+            a3 = torch.where(mask, a3, zero).cpu().numpy()
         return AffordanceMaps(
-            torch.where(mask, a1, zero).cpu().numpy(), torch.where(mask, a2, zero).cpu().numpy()
+            torch.where(mask, a1, zero).cpu().numpy(),
+            torch.where(mask, a2, zero).cpu().numpy(),
+            a3,
         )
 
     def _top_object_points(self, scores: np.ndarray, obs: Observation, k: int) -> np.ndarray:
@@ -424,6 +502,35 @@ class PreAffordPolicy:
             ScoredPush,
         )
 
+    def pivot_proposals_at(
+        self, obs: Observation, point_indices, m: int | None = None
+    ) -> list[ScoredPivot]:
+        """m1 proposals of P3 (the pivot module) at each given point, scored by C3."""
+        if self.pivot_module is None:
+            raise ValueError("this policy has no pivot module: it cannot propose pivots")
+
+        def make(i: int, _point, direction, score: float) -> ScoredPivot:
+            contact = observed_pivot_point(obs.points, obs.is_object, i)
+            return ScoredPivot(i, contact, direction, score)
+
+        return self._proposals_at(
+            obs,
+            point_indices,
+            m or self.config.pregrasp_proposals,
+            self.pivot_module,
+            self.encode(obs).f_pivot,
+            200_003,
+            make,
+        )
+
+    def choose_pivots(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPivot]:
+        """Top n1 points by A3, m1 proposals each, best by C3 first; none when the policy
+        has no pivot module or PolicyConfig.pivot is off."""
+        if not self.config.pivot or self.pivot_module is None or maps.pivot is None:
+            return []
+        top = self._top_object_points(maps.pivot, obs, self.config.pregrasp_points)
+        return self.pivot_proposals_at(obs, top)
+
     def grasp_proposals_at(
         self, obs: Observation, point_indices, m: int | None = None
     ) -> list[ScoredGrasp]:
@@ -474,15 +581,22 @@ class PreAffordPolicy:
         # Every push would end unsafely (screened): grasp instead.
         vetoed = vetoed or (bool(pushes) and bool(pushes[0].hazard))
         push_now = bool(pushes) and not vetoed
+        action = pushes[0].action if push_now else grasps[0].action
+        pivots = [] if c2_hat >= self.config.theta_g else self.choose_pivots(obs, maps)
+        # The pivot wins when C3 predicts a larger rise of c2_hat than C1 for the push.
+        if pivots and (gain is None or pivots[0].score >= gain):
+            if not push_now or pivots[0].score > pushes[0].score:
+                push_now, action = True, pivots[0].action
         return Plan(
             "pregrasp" if push_now else "grasp",
             c2_hat,
             self.config.theta_g,
-            pushes[0].action if push_now else grasps[0].action,
+            action,
             self.name,
             grasps[0],
             pushes,
             grasps,
+            pivots,
         )
 
     def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
@@ -536,7 +650,8 @@ class PreAffordPolicy:
                     on_step(step)
                 return Run(steps, outcome, pushed > 0)
             action = plan.action
-            state_after, outcome = push(scene, obj, state, action)
+            act = pivot if isinstance(action, Pivot) else push
+            state_after, outcome = act(scene, obj, state, action)
             pushed += 1
             step = RunStep(len(steps), action, outcome, plan.c2_hat, None, plan, obs)
             steps.append(step)
@@ -548,7 +663,8 @@ class PreAffordPolicy:
 
     # ------------------------------------------------------------------ baselines
     def baseline(self, name: str) -> PreAffordPolicy:
-        """The same modules behind one of the evaluated settings (see SETTINGS)."""
+        """The same modules behind one of the evaluated settings (see SETTINGS): the
+        paper's settings push only; PIVOT_SETTING is "Ours" with the pivot module on."""
         classes = {
             "preafford": PreAffordPolicy,
             "no_pregrasp": NoPregraspPolicy,
@@ -558,12 +674,19 @@ class PreAffordPolicy:
         }
         if name not in SETTINGS:
             raise ValueError(f"unknown setting {name!r}: choose one of {', '.join(SETTINGS)}")
-        looped = name not in classes  # a LOOP_BASELINES name with LOOP_SUFFIX
-        cls = classes[name.removesuffix(LOOP_SUFFIX) if looped else name]
+        if name == PIVOT_SETTING and self.pivot_module is None:
+            raise ValueError(
+                f"setting {PIVOT_SETTING!r} needs a policy with a pivot module "
+                f"({PIVOT_DIR}/ in its directory)"
+            )
+        base = "preafford" if name == PIVOT_SETTING else name
+        looped = base not in classes  # a LOOP_BASELINES name with LOOP_SUFFIX
+        cls = classes[base.removesuffix(LOOP_SUFFIX) if looped else base]
         p = cls.__new__(cls)
         p.__dict__.update(self.__dict__)
         p.name = name
         p.closed_loop = True if looped else cls.closed_loop
+        p.config = replace(self.config, pivot=name == PIVOT_SETTING)
         p._cache = None
         p._gen = torch.Generator(device=self.device)
         return p

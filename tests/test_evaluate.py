@@ -29,8 +29,24 @@ def tiny_policy(tmp_path_factory):
         Module(ModuleConfig(action="push", backbone=TINY)),
         Module(ModuleConfig(action="grasp", backbone=TINY)),
         PolicyConfig(n_points=512, max_steps=1, theta_g=0.7),
+        pivot_module=Module(ModuleConfig(action="pivot", backbone=TINY)),
     ).save(root)
     return root
+
+
+def test_the_pivot_setting_is_evaluated_only_for_a_model_with_a_pivot_module(tiny_policy, tmp_path):
+    import shutil
+
+    from preafford.evaluate import default_settings
+    from preafford.policy import PIVOT_SETTING
+
+    assert default_settings(str(tiny_policy)) == list(SETTING_LABELS)
+    shutil.copytree(tiny_policy, tmp_path / "push_only")
+    shutil.rmtree(tmp_path / "push_only" / "pivot")
+    assert PIVOT_SETTING not in default_settings(str(tmp_path / "push_only"))
+    policy = PreAffordPolicy.load(tmp_path / "push_only")
+    with pytest.raises(ValueError, match="needs a policy with a pivot module"):
+        policy.baseline(PIVOT_SETTING)
 
 
 def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
@@ -79,7 +95,10 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
     assert all(r["pushes"] == 0 for r in lines if '"setting": "no_pregrasp"' in r["key"])
     # An episode is judged on the grasp it ended with, or stopped by an unsafe push.
     for r in lines:
-        assert len(r["c2"]) == r["pushes"] + (not r["ended"].startswith(PUSH_ENDING_PREFIXES))
+        steps = r["pushes"] + r["pivots"]
+        assert len(r["c2"]) == steps + (not r["ended"].startswith(PUSH_ENDING_PREFIXES))
+        # Only "Ours + wall pivot" may pivot; the paper's settings push alone.
+        assert r["pivots"] == 0 or '"setting": "preafford_pivot"' in r["key"]
         assert all(0.0 <= c <= 1.0 for c in r["c2"])
         assert r["success"] == (r["ended"] == "success")
         if '"setting": "no_pregrasp"' in r["key"]:

@@ -408,3 +408,21 @@ def test_push_proposals_are_clipped_into_the_collected_length_range():
     assert torch.allclose(out[2], torch.tensor([0.1, 0.1]))  # inside: unchanged
     rot = torch.randn(5, 6)
     assert torch.equal(GRASP.clip(rot), rot)
+
+
+def test_pivot_space_keeps_directions_unit_and_turns_them_like_pushes():
+    from preafford.learning.networks import PIVOT, rotate_actions
+
+    raw = torch.tensor([[3.0, 4.0], [0.0, -0.5]])
+    for v in (PIVOT.encode(raw), PIVOT.decode(raw), PIVOT.clip(raw)):
+        assert torch.allclose(v.norm(dim=-1), torch.ones(2))
+    assert torch.allclose(PIVOT.decode(raw)[0], torch.tensor([0.6, 0.8]))
+    # 2 (1 - cos t): 0 for the same direction, 4 for the opposite one, 2 at a right angle.
+    e = torch.tensor([[1.0, 0.0]])
+    assert PIVOT.distance(e, e).item() == pytest.approx(0.0)
+    assert PIVOT.distance(e, -e).item() == pytest.approx(4.0)
+    assert PIVOT.distance(e, torch.tensor([[0.0, 2.0]])).item() == pytest.approx(2.0)
+    turned = rotate_actions("pivot", e, torch.tensor([math.pi / 2]))
+    assert torch.allclose(turned, torch.tensor([[0.0, 1.0]]), atol=1e-6)
+    m = Module(ModuleConfig(action="pivot", backbone=TINY))
+    assert m.action_space is PIVOT and m.action_space.critic_output == "value"

@@ -36,6 +36,10 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         onpolicy_rounds=2,
         n_points=256,
         fitted_trials=2,
+        onpolicy_pushes=3,
+        onpolicy_push_steps=(2, 1, 1),
+        pivot_trials=3,
+        pivot_steps=(2, 1, 1),
     )
     summary = _run(cfg, tmp_path)
     out = tmp_path / "run"
@@ -62,8 +66,33 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     assert fitted.config["fitted_share"] == cfg.fitted_share > 0.0
     assert TrialStore(out / "data" / "pregrasp").config["fitted_share"] == 0.0
     assert pre["data"] == [str(out / "data" / "pregrasp"), str(out / "data" / "pregrasp_fitted")]
+    # On-policy pushes: new placements, pushed by the first policy, then a fine-tune of
+    # its pre-grasp module on all pushes, labelled once (the first run's labels carried).
+    onp = TrialStore(out / "data" / "pregrasp_onpolicy")
+    assert sorted(m["index"] for m in onp.meta) == [6, 7, 8]
+    assert onp.config["proposal_model"] == str(out / "policy_first")
+    assert {m["sampler"] for m in onp.meta if m["valid"]} <= {"policy", "explore", "mixture"}
+    ft_pre = json.loads((out / "pregrasp_onpolicy" / "metrics.json").read_text())
+    assert ft_pre["config"]["init"] == str(out / "pregrasp" / "module")
+    assert ft_pre["trials"] == 9 and ft_pre["config"]["critic_steps"] == 2
+    first = json.loads((out / "pregrasp" / "relay_labels.json").read_text())["labels"]
+    both = json.loads((out / "pregrasp_onpolicy" / "relay_labels.json").read_text())["labels"]
+    assert both[: len(first)] == first and len(both) == 9
     policy = PreAffordPolicy.load(out / "policy")
+    assert policy.meta["data"]["onpolicy_pregrasp_trials"] == 3
+    from preafford.learning.checkpoint import load_module
+
+    tuned = load_module(out / "pregrasp_onpolicy" / "module", action="push")
+    for k, v in tuned.state_dict().items():  # the policy holds the fine-tuned module
+        assert (v == policy.pregrasp.state_dict()[k]).all(), k
     assert policy.meta["data"]["fitted_pregrasp_trials"] == 2
+    # The wall pivot module (an extension): its own trials, the final grasp module's relay.
+    assert TrialStore(out / "data" / "pivot").kind == "pivot"
+    piv = json.loads((out / "pivot" / "metrics.json").read_text())
+    assert piv["grasp_model"] == str(out / "grasp_onpolicy2" / "module")
+    assert piv["config"]["module"]["action"] == "pivot" and piv["trials"] == 3
+    assert policy.pivot_module is not None and policy.meta["data"]["pivot_trials"] == 3
+    assert "pivot" in policy.meta["validation"]
     assert policy.meta["data"]["onpolicy_grasp_trials"] == 3
     assert policy.meta["data"]["onpolicy_rounds"] == 2
     assert set(summary["stage_seconds"]) == {
@@ -76,6 +105,10 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         "collect_pregrasp",
         "collect_pregrasp_fitted",
         "train_pregrasp",
+        "collect_pregrasp_onpolicy",
+        "train_pregrasp_onpolicy",
+        "collect_pivot",
+        "train_pivot",
     }
     # A rerun finds every stage done: nothing is collected or trained again (only the
     # policy directory is assembled anew).
@@ -90,6 +123,10 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
 
 
 def test_fitted_push_shares_are_checked_when_the_config_is_built():
+    with pytest.raises(ValueError, match="pivot_trials and pivot_steps"):
+        replace(PRESETS["small"], pivot_trials=-1)
+    with pytest.raises(ValueError, match="onpolicy_pushes and onpolicy_push_steps"):
+        replace(PRESETS["small"], onpolicy_pushes=-1)
     with pytest.raises(ValueError, match="fitted_share must be in"):
         replace(PRESETS["small"], fitted_share=1.5)
     with pytest.raises(ValueError, match="fitted_trials must be >= 0"):

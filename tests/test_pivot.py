@@ -172,3 +172,21 @@ def test_sample_pivot_directions():
     uniform = [sample_pivot(point, rng).direction for _ in range(400)]
     quadrants = {(d[0] > 0, d[1] > 0) for d in uniform}
     assert len(quadrants) == 4
+
+
+def test_an_observed_pivot_point_is_lowered_onto_the_end_face_line():
+    from preafford.sim.sampling import PIVOT_MAX_DROP, observed_pivot_point
+
+    pts = np.array([[0.0, 0.0, 0.80], [0.1, 0.0, 0.81], [0.2, 0.05, 0.82], [0.0, 0.0, 0.75]])
+    is_obj = np.array([True, True, True, False])
+    # A top point keeps its x, y and is pressed at half the seen height (0.80..0.82).
+    assert observed_pivot_point(pts, is_obj, 2) == pytest.approx((0.2, 0.05, 0.81))
+    assert observed_pivot_point(pts, is_obj, 0) == pytest.approx((0.0, 0.0, 0.80))  # kept
+    # Never lowered by more than PIVOT_MAX_DROP (the contact stays on a thick object).
+    tall = pts.copy()
+    tall[2, 2] = 0.90
+    assert observed_pivot_point(tall, is_obj, 2)[2] == pytest.approx(0.90 - PIVOT_MAX_DROP)
+    with pytest.raises(ValueError, match="not an observed object point"):
+        observed_pivot_point(pts, is_obj, 3)
+    with pytest.raises(ValueError, match="height_fraction must be in"):
+        observed_pivot_point(pts, is_obj, 0, height_fraction=1.0)

@@ -634,8 +634,70 @@ def test_on_policy_grasp_trials_execute_the_modules_best_proposals(
         )
     with pytest.raises(ValueError, match="proposal_grasps"):
         CollectConfig(kind="grasp", proposal_model=init, proposal_grasps=9)
-    with pytest.raises(ValueError, match="grasp trials only"):
-        CollectConfig(kind="pregrasp", proposal_model=init)
+    with pytest.raises(ValueError, match="prior_pushes must be >= 0"):
+        CollectConfig(kind="pregrasp", proposal_model=init, prior_pushes=-1)
+    with pytest.raises(ValueError, match="explore_share must be in"):
+        CollectConfig(kind="pregrasp", explore_share=1.5)
+
+
+def test_on_policy_pregrasp_trials_execute_the_policys_screened_pushes(monkeypatch):
+    from preafford.learning import collect as collect_mod
+    from preafford.learning.collect import policy_push, run_trial
+    from preafford.policy import DEFAULT_MODEL
+    from preafford.sim.screen import push_hazard
+
+    calls = []
+    real = collect_mod.policy_push
+
+    def spy(policy, obs, explore, rng):
+        calls.append((explore, real(policy, obs, explore, rng), obs))
+        return calls[-1][1]
+
+    monkeypatch.setattr(collect_mod, "policy_push", spy)
+    cfg = CollectConfig(
+        kind="pregrasp",
+        proposal_model=str(DEFAULT_MODEL),
+        prior_pushes=2,
+        **{**DATA, "n_points": 1024},  # the shipped backbone samples 512 points first
+    )
+    samplers = set()
+    for i in range(5):
+        calls.clear()
+        m = run_trial(cfg, i).meta
+        assert m["valid"], m["error"]
+        assert 0 <= m["prior_pushes"] <= 2 and len(calls) >= m["prior_pushes"] + 1
+        explore, chosen, obs = calls[-1]  # the recorded push's call
+        samplers.add(m["sampler"])
+        if chosen is None:  # the screen passed none: the mixture's push
+            assert m["sampler"] == "mixture" and m["score"] is None
+            continue
+        assert m["sampler"] == ("explore" if explore else "policy")
+        assert chosen.hazard == "" and m["score"] == pytest.approx(chosen.score)
+        assert m["contact"] == list(chosen.contact)
+        assert m["displacement"] == list(chosen.displacement)
+        assert m["contact_index"] == chosen.point_index and obs.is_object[chosen.point_index]
+    assert samplers & {"policy", "explore"}
+    # Deterministic like every trial: the policy's proposals are seeded by the observation.
+    assert run_trial(cfg, 3).meta == run_trial(cfg, 3).meta
+    # Not exploring, the push is the best by C1 that the screen finds clear.
+    policy = collect_mod._proposal_policy(str(DEFAULT_MODEL), "pregrasp")
+    explore, chosen, obs = next(c for c in calls if c[1] is not None)
+    best = policy_push(policy, obs, False, np.random.default_rng(0))
+    ranked = policy.choose_pushes(obs, policy.affordance_maps(obs))
+    first_clear = next(
+        p for p in ranked if not push_hazard(obs.points, obs.is_object, p.contact, p.displacement)
+    )
+    assert best.action == first_clear.action and best.score == max(
+        p.score for p in ranked[: ranked.index(first_clear) + 1]
+    )
+
+
+def test_push_stats_count_pushes_by_sampler(tmp_path):
+    from preafford.learning.dataset import stats
+
+    collect(CollectConfig(kind="pregrasp", **DATA), tmp_path / "pre", 3, workers=1, progress=False)
+    row = stats([tmp_path / "pre"])["by_sampler"]["mixture"]
+    assert row["actions"] == 3 and 0 <= row["safe"] <= 3
 
 
 def replace_steps(cfg: TrainConfig) -> TrainConfig:
@@ -698,3 +760,85 @@ def test_value_critic_batches_draw_successes_at_the_target_share():
     assert balanced_draw(has, 0.25, "probability") is None
     assert balanced_draw(np.arange(100) < 40, 0.25, "value") is None
     assert balanced_draw(np.zeros(10, bool), 0.25, "value") is None
+
+
+def test_pivot_trials_train_a_pivot_module_with_the_relay(grasp_run, tmp_path):
+    """The wall pivot (an extension) is learned like the push: its trials store the
+    observation before and after one pivot, the relay labels them, and a Module with the
+    pivot action space trains on them; a push module refuses pivot data."""
+    from preafford.learning.checkpoint import load_module
+    from preafford.learning.collect import run_trial
+
+    cfg = CollectConfig(kind="pivot", feature_share=0.5, **DATA)
+    a, b = run_trial(cfg, 2), run_trial(cfg, 2)
+    assert a.meta == b.meta and a.meta["valid"], a.meta.get("error")
+    assert np.linalg.norm(a.meta["direction"]) == pytest.approx(1.0)
+    assert a.arrays["before_points"].shape == (256, 3) and "state_after" in a.arrays
+    # The pressed point lies on the line through the observed point, at most as high.
+    seen = a.arrays["before_points"][a.meta["contact_index"]] + a.arrays["before_origin"]
+    assert a.meta["contact"][:2] == pytest.approx(seen[:2].tolist(), abs=1e-3)
+    assert a.meta["contact"][2] <= seen[2] + 1e-3
+    collect(cfg, tmp_path / "piv", 8, workers=1, progress=False)
+    out, _ = grasp_run
+    summary = train_pregrasp(
+        [tmp_path / "piv"], out / "module", tmp_path / "run", tiny("pivot"), progress=False
+    )
+    labels = json.loads((tmp_path / "run" / "relay_labels.json").read_text())["labels"]
+    assert len(labels) == 8 and "critic_l1" in summary["metrics"]
+    module = load_module(tmp_path / "run" / "module", action="pivot")
+    assert module.config.action == "pivot"
+    with pytest.raises(ValueError, match="hold pivot trials, which a 'push' module"):
+        train_pregrasp(
+            [tmp_path / "piv"], out / "module", tmp_path / "run2", tiny("push"), progress=False
+        )
+
+
+def test_a_policy_with_a_pivot_module_pivots_when_c3_predicts_more_than_c1(
+    grasp_run, tmp_path, monkeypatch
+):
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.checkpoint import load_module
+    from preafford.learning.networks import Module
+    from preafford.policy import PIVOT_SETTING, PolicyConfig
+    from preafford.sim import Pivot, PivotOutcome, Push, place
+    from preafford.sim.sampling import observed_pivot_point
+
+    out, _ = grasp_run
+    torch.manual_seed(0)
+    piv = Module(ModuleConfig(action="pivot", backbone=TINY))
+    policy = PreAffordPolicy(
+        Module(ModuleConfig(action="push", backbone=TINY)),
+        load_module(out / "module", action="grasp"),
+        PolicyConfig(n_points=512, theta_g=1.0, max_steps=1, push_screen=False),
+        pivot_module=piv,
+    )
+    scene, obj = make_scene("wall", 1), make_object("tablet", 1)
+    state = place(scene, obj, seed=1, near="wall")
+    obs = policy.observe(scene, obj, state, seed=3)
+    maps = policy.affordance_maps(obs)
+    assert maps.pivot.shape == (512,) and np.all(maps.pivot[~obs.is_object] == 0)
+    # Off (the paper's push alone, the default): no pivot is proposed.
+    assert policy.plan(obs).pivot_proposals == []
+    on = policy.baseline(PIVOT_SETTING)
+    assert on.config.pivot and not on.baseline("preafford").config.pivot
+    monkeypatch.setattr(piv, "critic", lambda f, p, a: torch.full(a.shape[:-1], 10.0))
+    plan = on.plan(obs)
+    n = on.config.pregrasp_points * on.config.pregrasp_proposals
+    assert len(plan.pivot_proposals) == n and isinstance(plan.action, Pivot)
+    best = plan.pivot_proposals[0]
+    assert plan.action == best.action
+    assert best.contact == observed_pivot_point(obs.points, obs.is_object, best.point_index)
+    assert np.linalg.norm(best.direction) == pytest.approx(1.0)
+    run = on.run(scene, obj, state, seed=0)
+    assert isinstance(run.steps[0].action, Pivot)
+    assert isinstance(run.steps[0].outcome, PivotOutcome) and run.pregrasped
+    # A push that C1 rates higher than every pivot is pushed instead.
+    monkeypatch.setattr(piv, "critic", lambda f, p, a: torch.full(a.shape[:-1], -10.0))
+    on._cache = None
+    assert isinstance(on.plan(obs).action, Push)
+    # Saved and loaded with the policy directory.
+    policy.save(tmp_path / "pol")
+    back = PreAffordPolicy.load(tmp_path / "pol")
+    assert back.pivot_module is not None and back.pivot_module.config.action == "pivot"
+    with pytest.raises(ValueError, match="pivot module must have the pivot action space"):
+        PreAffordPolicy(policy.pregrasp, policy.grasp_module, pivot_module=policy.pregrasp)

@@ -43,12 +43,19 @@ from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make
 from preafford.sim import grasp, observe, pivot, place, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
 from preafford.sim.primitives import grasp_start_free, place_near_random_feature
-from preafford.sim.sampling import axis_grasps, pivot_contact, sample_grasp, sample_push
+from preafford.sim.sampling import (
+    axis_grasps,
+    observed_pivot_point,
+    pivot_contact,
+    sample_grasp,
+    sample_pivot,
+    sample_push,
+)
 from preafford.sim.state import Grasp, ObjectState, Pivot, Push, euler_of
 
-Kind = Literal["grasp", "pregrasp"]
-KINDS: tuple[str, ...] = ("grasp", "pregrasp")
-_KIND_SALT = {"grasp": 0x6A5, "pregrasp": 0x9E1}
+Kind = Literal["grasp", "pregrasp", "pivot"]
+KINDS: tuple[str, ...] = ("grasp", "pregrasp", "pivot")
+_KIND_SALT = {"grasp": 0x6A5, "pregrasp": 0x9E1, "pivot": 0x7B3}
 
 #: Stored observation resolution (points); the networks train on these.
 DEFAULT_POINTS = 2048
@@ -62,7 +69,8 @@ VERTICAL_MIN_NORMAL_Z = 0.7
 class CollectConfig:
     """What to collect. Two runs with equal configs produce identical trials."""
 
-    #: "grasp" (grasp module data) or "pregrasp" (push data for the pre-grasp module).
+    #: "grasp" (grasp module data), "pregrasp" (push data for the pre-grasp module) or
+    #: "pivot" (wall pivot data for the pivot module, an extension).
     kind: str = "grasp"
     #: Scenes to draw from; only the four single-feature training scenes are allowed.
     scenes: tuple[str, ...] = TRAIN_SCENES
@@ -81,8 +89,9 @@ class CollectConfig:
     seed: int = 0
     #: Grasp trials: share placed near a feature (the rest anywhere on the free table).
     near_feature_share: float = 0.8
-    #: Grasp trials: share whose object is first pushed towards the nearest feature, for
-    #: hard objects (which need it to become graspable) and easy ones (which mostly topple).
+    #: Grasp and pivot trials: share whose object is first pushed towards the nearest
+    #: feature, for hard objects (which need it to become graspable; a pivot stands a slab
+    #: pushed against a wall) and easy ones (which mostly topple).
     pushed_share: float = 0.9
     pushed_share_easy: float = 0.2
     #: Grasp trials: share of the pushed ones placed with the object's long axis along the
@@ -101,21 +110,34 @@ class CollectConfig:
     #: which grasps of one pose work and which do not, at a fraction of the cost of as
     #: many new states (placing, pushing and observing dominate a one-grasp trial).
     grasps_per_state: int = 8
-    #: Grasp trials, on-policy data: a trained grasp module (its directory, e.g.
+    #: On-policy data. Grasp trials: a trained grasp module (its directory, e.g.
     #: ``RUN/grasp/module``) whose best proposals (the necessity check's, after the
     #: collision check; the best at each of its top points) are executed as
     #: ``proposal_grasps`` of each state's grasps; the rest come from the mixture above.
-    #: A critic trained on random grasps alone over-scores grasps it never saw, and the
-    #: policy executes exactly its highest-scored ones: labelling those teaches it where it
-    #: is wrong. Empty: no model, the mixture only.
+    #: Pre-grasp trials: a policy directory (``RUN/policy``, with both modules) whose own
+    #: screened pushes are executed (see ``prior_pushes`` and ``explore_share``); the
+    #: mixture's push only when the screen passes none. A critic trained on random actions
+    #: alone over-scores actions it never saw, and the policy executes exactly its
+    #: highest-scored ones: labelling those teaches it where it is wrong. Empty: no model,
+    #: the mixture only.
     proposal_model: str = ""
     proposal_grasps: int = 4
+    #: On-policy pre-grasp trials: before the recorded push, the policy makes 0 to this
+    #: many of its own best clear pushes (drawn uniformly), so that the states of the
+    #: closed loop after earlier pushes are in the data, not only first placements. An
+    #: unsafe one is undone (the recorded push starts from the last safe state).
+    prior_pushes: int = 1
+    #: On-policy pre-grasp trials: share of recorded pushes that are the first clear one
+    #: of the policy's proposals in random order, instead of its best by C1 (the critic
+    #: then also learns the pushes next to its choice).
+    explore_share: float = 0.5
     #: Grasp trials pushed against a wall: share then stood up by the wall pivot (an
     #: extension primitive, see primitives.pivot) with its scripted contact, so that the
     #: grasp module knows standing objects before a pivot is learned with its c2_hat.
     #: 0: the paper's pushes only.
     pivot_share: float = 0.0
-    #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3).
+    #: Pre-grasp trials: share of pushes preset towards the nearest feature (paper: 0.3);
+    #: pivot trials: share of pivot directions preset so.
     feature_share: float = 0.3
     #: Pre-grasp trials: share of the preset pushes whose length is fitted to the feature
     #: (carrying the object onto it as the grasp trials' preparatory pushes do, see
@@ -167,6 +189,7 @@ class CollectConfig:
             "feature_share",
             "fitted_share",
             "pivot_share",
+            "explore_share",
             "target_success_share",
         ):
             v = getattr(self, name)
@@ -182,9 +205,11 @@ class CollectConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"CollectConfig.{name} must be >= 1")
-        if self.proposal_model:
-            if self.kind != "grasp":
-                raise ValueError("CollectConfig.proposal_model is for grasp trials only")
+        if self.prior_pushes < 0:
+            raise ValueError(f"CollectConfig.prior_pushes must be >= 0, got {self.prior_pushes}")
+        if self.proposal_model and self.kind == "pivot":
+            raise ValueError("CollectConfig.proposal_model is for grasp and pre-grasp trials")
+        if self.proposal_model and self.kind == "grasp":
             if self.proposal_grasps > self.grasps_per_state:
                 raise ValueError(
                     f"CollectConfig.proposal_grasps ({self.proposal_grasps}) must be <= "
@@ -208,7 +233,14 @@ class CollectConfig:
 
 #: CollectConfig fields added after datasets were first written, with their defaults: a
 #: dataset whose stored config lacks them resumes as if they were at these values.
-ADDED_FIELDS = ("proposal_model", "proposal_grasps", "pivot_share", "fitted_share")
+ADDED_FIELDS = (
+    "proposal_model",
+    "proposal_grasps",
+    "pivot_share",
+    "fitted_share",
+    "prior_pushes",
+    "explore_share",
+)
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
 
@@ -375,8 +407,9 @@ def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int,
 
 
 @lru_cache(maxsize=2)
-def _proposal_policy(path: str):
-    """A grasp-only policy on the module at ``path``, loaded once per process."""
+def _proposal_policy(path: str, kind: str = "grasp"):
+    """The policy of ``proposal_model``, loaded once per process: grasp trials, a
+    grasp-only policy on the module at ``path``; pre-grasp trials, the policy directory."""
     import multiprocessing
 
     import torch
@@ -386,6 +419,8 @@ def _proposal_policy(path: str):
 
     if multiprocessing.current_process().name != "MainProcess":
         torch.set_num_threads(1)  # one pool worker per core
+    if kind == "pregrasp":
+        return PreAffordPolicy.load(path)
     return PreAffordPolicy(None, load_module(Path(path), action="grasp"))
 
 
@@ -501,41 +536,77 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
     return Trial(arrays, meta)
 
 
+def policy_push(policy, obs: Observation, explore: bool, rng: np.random.Generator):
+    """The policy's push on ``obs``: its best clear one by C1, or (``explore``) the first
+    clear one of its proposals in random order; None when the screen passes none."""
+    maps = policy.affordance_maps(obs)
+    pushes = policy.choose_pushes(obs, maps)
+    if explore:
+        pushes = [pushes[int(i)] for i in rng.permutation(len(pushes))]
+    screened = policy.screen_pushes(obs, pushes)
+    return screened[0] if screened and not screened[0].hazard else None
+
+
+def _prior_pushes(
+    cfg: CollectConfig,
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    rng: np.random.Generator,
+) -> tuple[ObjectState, int]:
+    """Up to ``cfg.prior_pushes`` of the policy's best clear pushes from ``state``."""
+    policy = _proposal_policy(str(cfg.proposal_model), cfg.kind)
+    made = 0
+    for _ in range(int(rng.integers(0, cfg.prior_pushes + 1))):
+        obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
+        chosen = policy_push(policy, obs, False, rng)
+        if chosen is None:
+            break
+        after, out = push(scene, obj, state, chosen.action)
+        if not out.safe:  # undone: the recorded push starts from the last safe state
+            break
+        state, made = after, made + 1
+    return state, made
+
+
 def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     rng = trial_rng(cfg, index)
     scene, obj, meta = _draw_setup(cfg, rng)
     feature, state = place_near_random_feature(scene, obj, rng, cfg.feature_distance)
     cam = _camera(cfg)
+    prior = 0
+    if cfg.proposal_model:
+        state, prior = _prior_pushes(cfg, scene, obj, state, rng)
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=cam)
-    obj_idx = np.flatnonzero(obs.is_object)
-    idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
-    preset = bool(rng.uniform() < cfg.feature_share)
-    near, _, toward = scene.nearest_feature(obs.points[idx])
-    action = sample_push(obs.points[idx], rng, toward=toward if preset else None)
-    # Drawn only when fitted lengths are on: trials of the paper's mixture stay as they were.
-    fitted = preset and cfg.fitted_share > 0.0 and bool(rng.uniform() < cfg.fitted_share)
-    if fitted:
-        u = np.asarray(action.displacement) / np.linalg.norm(action.displacement)
-        length = _fitted_length(near, obj, state, u, rng)
-        action = Push(action.contact, tuple(map(float, u * length)))
+    chosen = None
+    if cfg.proposal_model:
+        policy = _proposal_policy(str(cfg.proposal_model), cfg.kind)
+        explore = bool(rng.uniform() < cfg.explore_share)
+        chosen = policy_push(policy, obs, explore, rng)
+    preset = fitted = False
+    if chosen is not None:
+        idx, action = chosen.point_index, chosen.action
+        sampler, score = ("explore" if explore else "policy"), float(chosen.score)
+    else:
+        sampler, score = "mixture", None
+        obj_idx = np.flatnonzero(obs.is_object)
+        idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+        preset = bool(rng.uniform() < cfg.feature_share)
+        near, _, toward = scene.nearest_feature(obs.points[idx])
+        action = sample_push(obs.points[idx], rng, toward=toward if preset else None)
+        # Drawn only when fitted lengths are on: the paper's mixture stays as it was.
+        fitted = preset and cfg.fitted_share > 0.0 and bool(rng.uniform() < cfg.fitted_share)
+        if fitted:
+            u = np.asarray(action.displacement) / np.linalg.norm(action.displacement)
+            length = _fitted_length(near, obj, state, u, rng)
+            action = Push(action.contact, tuple(map(float, u * length)))
     after, out = push(scene, obj, state, action)
-    arrays = _obs_arrays(obs, "before_")
-    after_seed = int(rng.integers(0, 2**31 - 1))
-    observed_after = False
-    if not (out.flags.fell_off or out.flags.blew_up):
-        try:
-            arrays.update(
-                _obs_arrays(observe(scene, obj, after, seed=after_seed, config=cam), "after_")
-            )
-            observed_after = True
-        except ValueError:  # e.g. the object left the observed region
-            pass
-    if not observed_after:
-        arrays.update(_empty_obs("after_", cfg.n_points))
-    arrays["state_before"] = np.asarray([*state.position, *state.quat], np.float64)
-    arrays["state_after"] = np.asarray([*after.position, *after.quat], np.float64)
+    arrays, observed_after = _before_after(cfg, scene, obj, obs, state, after, out, rng)
     meta.update(
         feature=feature.name,
+        sampler=sampler,
+        score=score,
+        prior_pushes=prior,
         preset_direction=preset,
         fitted_length=fitted,
         contact_index=idx,
@@ -546,6 +617,83 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
         rotation=out.rotation,
         yaw_change=out.yaw_change,
         gripper_object_displacement=out.gripper_object_displacement,
+        fell_off=out.flags.fell_off,
+        gripper_collision=out.flags.gripper_collision,
+        start_in_collision=out.flags.start_in_collision,
+        blew_up=out.flags.blew_up,
+        safe=out.safe,
+        observed_after=observed_after,
+    )
+    return Trial(arrays, meta)
+
+
+def _before_after(
+    cfg: CollectConfig,
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    obs: Observation,
+    state: ObjectState,
+    after: ObjectState,
+    out,
+    rng: np.random.Generator,
+) -> tuple[dict[str, np.ndarray], bool]:
+    """A pre-grasp trial's arrays: the observations and states before and after the
+    action (the one after empty when the object fell, blew up or left the view)."""
+    arrays = _obs_arrays(obs, "before_")
+    after_seed = int(rng.integers(0, 2**31 - 1))
+    observed_after = False
+    if not (out.flags.fell_off or out.flags.blew_up):
+        try:
+            seen = observe(scene, obj, after, seed=after_seed, config=_camera(cfg))
+            arrays.update(_obs_arrays(seen, "after_"))
+            observed_after = True
+        except ValueError:  # e.g. the object left the observed region
+            pass
+    if not observed_after:
+        arrays.update(_empty_obs("after_", cfg.n_points))
+    arrays["state_before"] = np.asarray([*state.position, *state.quat], np.float64)
+    arrays["state_after"] = np.asarray([*after.position, *after.quat], np.float64)
+    return arrays, observed_after
+
+
+def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
+    """A wall pivot (an extension) at a random visible object point, its direction
+    uniform or (``feature_share``) towards the nearest feature; in ``pushed_share`` of
+    the trials the object is first pushed onto its feature (against the wall, over the
+    edge), the states where a pivot can stand it up."""
+    rng = trial_rng(cfg, index)
+    scene, obj, meta = _draw_setup(cfg, rng)
+    feature, state = place_near_random_feature(scene, obj, rng, cfg.feature_distance)
+    prepared = False
+    if rng.uniform() < cfg.pushed_share:
+        pushed, out = push(scene, obj, state, _feature_push(scene, obj, state, rng))
+        if out.safe:
+            state, prepared = pushed, True
+    obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
+    obj_idx = np.flatnonzero(obs.is_object)
+    idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+    preset = bool(rng.uniform() < cfg.feature_share)
+    _, _, toward = scene.nearest_feature(obs.points[idx])
+    point = observed_pivot_point(obs.points, obs.is_object, idx)
+    action = sample_pivot(np.asarray(point), rng, toward=toward if preset else None)
+    after, out = pivot(scene, obj, state, action)
+    arrays, observed_after = _before_after(cfg, scene, obj, obs, state, after, out, rng)
+    meta.update(
+        feature=feature.name,
+        sampler="mixture",
+        prepared=prepared,
+        preset_direction=preset,
+        contact_index=idx,
+        contact=list(action.contact),
+        direction=list(action.direction),
+        contacted=out.contacted,
+        moved=float(np.linalg.norm(out.object_displacement)),
+        rotation=out.rotation,
+        tilt=out.tilt,
+        yaw_change=out.yaw_change,
+        # The fingertips ride the end face up by design: no relative displacement (p_d 1).
+        gripper_object_displacement=0.0,
+        reason=out.reason,
         fell_off=out.flags.fell_off,
         gripper_collision=out.flags.gripper_collision,
         start_in_collision=out.flags.start_in_collision,
@@ -567,7 +715,7 @@ def _empty_obs(prefix: str, n: int) -> dict[str, np.ndarray]:
 
 def run_trial(cfg: CollectConfig, index: int) -> Trial:
     """Run trial ``index``; an exception becomes an invalid trial carrying the error."""
-    fn = grasp_trial if cfg.kind == "grasp" else pregrasp_trial
+    fn = {"grasp": grasp_trial, "pregrasp": pregrasp_trial, "pivot": pivot_trial}[cfg.kind]
     try:
         t = fn(cfg, index)
         t.meta.update(index=int(index), valid=True, error="")
@@ -734,7 +882,7 @@ def collect(
         raise ValueError("--trials must be >= 1 and --start >= 0")
     if cfg.proposal_model:
         try:  # fail here, not in every trial (in-process trials reuse the loaded policy)
-            _proposal_policy(str(cfg.proposal_model))
+            _proposal_policy(str(cfg.proposal_model), cfg.kind)
         except (OSError, ValueError) as exc:
             raise ValueError(f"proposal model {cfg.proposal_model!r}: {exc}") from exc
     workers = workers or os.cpu_count() or 1

@@ -33,6 +33,9 @@ FORMAT_VERSION = 1
 MANIFEST = "dataset.json"
 SHARDS = "shards"
 META = "meta.jsonl"
+#: Trial kinds of one pre-grasp action with observations before and after (relay-labelled):
+#: kind -> (the module's action space, the meta field holding the action).
+PREGRASP_ACTIONS = {"pregrasp": ("push", "displacement"), "pivot": ("pivot", "direction")}
 
 
 class DatasetError(ValueError):
@@ -307,16 +310,20 @@ def stats(roots: list[Path]) -> dict:
             row["trials"] += 1
             row["actions"] += len(tried)
             row[outcome_key] += hits
-        for g in tried if store.kind == "grasp" else ():
-            # Which sampler drew each grasp (axis, vertical, hemisphere, proposal: on-policy).
-            row = out["by_sampler"].setdefault(g.get("sampler", "?"), {"actions": 0, "success": 0})
+        for g in tried:
+            # Which sampler drew each action: grasps axis, vertical, hemisphere, proposal
+            # (on-policy); pushes mixture, policy, explore (on-policy; older data: mixture).
+            row = out["by_sampler"].setdefault(
+                g.get("sampler", "?" if store.kind == "grasp" else "mixture"),
+                {"actions": 0, outcome_key: 0},
+            )
             row["actions"] += 1
-            row["success"] += bool(g.get("success"))
+            row[outcome_key] += bool(g.get(outcome_key))
     actions = sum(r["actions"] for r in out["by_category"].values())
     total = sum(r[outcome_key] for r in out["by_category"].values())
     out["actions"] = actions
     out[f"{outcome_key}_share"] = total / actions if actions else 0.0
-    if store.kind == "pregrasp":
+    if store.kind in PREGRASP_ACTIONS:
         metas = [m for m in store.all_meta() if m.get("valid")]
         for flag in ("fell_off", "gripper_collision", "contacted", "preset_direction"):
             out[f"{flag}_share"] = (

@@ -22,6 +22,11 @@ Action spaces (interface values <-> network tensors)
   monotone function of t with no arccos singularity at t = 0. The critic C2 predicts a
   grasp success probability (``critic_output == "probability"``: sigmoid of a logit).
 
+* :data:`PIVOT` (the wall pivot, an extension, not in the paper): interface ``(ux, uy)``,
+  the horizontal direction the end face is pushed and lifted over; network side the same
+  unit vector. Decoding and clipping normalise; geometric loss the squared distance of
+  the unit vectors, ``2 (1 - cos t)``. Its critic regresses the same reward as C1.
+
 Grasp symmetry: a two-finger grasp is the same grasp after a half turn about its approach
 axis (gripper +z, DESIGN.md), ``R' = R Rz(pi)``, which negates both 6-D columns. A
 plain regression loss would be asked to hit one of two equivalent targets and learn their
@@ -149,7 +154,7 @@ def rotation_angle(r1: Tensor, r2: Tensor) -> Tensor:
 class ActionSpace(ABC):
     """How one module's actions look on the interface and inside the networks."""
 
-    #: Registry name ("push", "grasp"), stored in checkpoints.
+    #: Registry name ("push", "grasp", "pivot"), stored in checkpoints.
     name: str
     #: Size of an interface action (push: 2, grasp: 3 Euler angles).
     interface_dim: int
@@ -247,10 +252,40 @@ class GraspSpace(ActionSpace):
         return (self.to_matrix(pred) - self.to_matrix(target)).square().sum((-1, -2))
 
 
+@dataclass(frozen=True)
+class PivotSpace(ActionSpace):
+    """Wall pivots (an extension, not in the paper): the unit horizontal direction."""
+
+    name: str = "pivot"
+    interface_dim: int = 2
+    dim: int = 2
+    critic_output: str = "value"
+
+    def encode(self, values: Tensor) -> Tensor:
+        return self.clip(values)
+
+    def clip(self, net: Tensor) -> Tensor:
+        """Unit length (a direction has no magnitude)."""
+        return net / net.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+    def decode(self, net: Tensor) -> Tensor:
+        return self.clip(net)
+
+    def symmetric_targets(self, target: Tensor) -> Tensor:
+        return target.unsqueeze(-2)
+
+    def distance(self, pred: Tensor, target: Tensor) -> Tensor:
+        """Squared distance of the unit vectors, 2 (1 - cos angle), in [0, 4]."""
+        return (self.clip(pred) - self.clip(target)).square().sum(-1)
+
+
 PUSH = PushSpace()
 GRASP = GraspSpace()
+PIVOT = PivotSpace()
 #: Action spaces by name.
-ACTION_SPACES: dict[str, ActionSpace] = {PUSH.name: PUSH, GRASP.name: GRASP}
+ACTION_SPACES: dict[str, ActionSpace] = {PUSH.name: PUSH, GRASP.name: GRASP, PIVOT.name: PIVOT}
+#: Action spaces whose interface actions are horizontal vectors (turned as such).
+PLANAR_SPACES = ("push", "pivot")
 
 
 def action_space(name: str) -> ActionSpace:
@@ -277,7 +312,8 @@ FRAMES = ("world", "canonical")
 class ModuleConfig:
     """One module (A, P, C on a shared backbone) for one action space."""
 
-    #: Action space name: "push" (pre-grasp module 1) or "grasp" (grasp module 2).
+    #: Action space name: "push" (pre-grasp module 1), "grasp" (grasp module 2) or
+    #: "pivot" (the wall pivot module, an extension).
     action: str = "grasp"
     #: The shared PointNet++ backbone (its in_channels must match the input features).
     backbone: PointNet2Config = field(default_factory=PointNet2Config.small)
@@ -393,9 +429,9 @@ def rotz(angle: Tensor) -> Tensor:
 
 
 def rotate_actions(space_name: str, actions: Tensor, angle: Tensor) -> Tensor:
-    """Turn interface actions by ``angle`` about the vertical: displacements rotate,
-    grasp orientations are pre-multiplied by Rz(angle)."""
-    if space_name == "push":
+    """Turn interface actions by ``angle`` about the vertical: displacements and pivot
+    directions rotate, grasp orientations are pre-multiplied by Rz(angle)."""
+    if space_name in PLANAR_SPACES:
         rz = rotz(angle)[:, :2, :2]
         return (rz @ actions.unsqueeze(-1)).squeeze(-1)
     return matrix_to_euler(rotz(angle) @ euler_to_matrix(actions))

@@ -1,8 +1,9 @@
 """One command from nothing to a policy: collect grasp trials, train the grasp module,
 collect on-policy grasp trials with it and fine-tune it on both (an addition to the paper,
 see ``CollectConfig.proposal_model``), collect pre-grasp trials, label them with it
-(relay), train the pre-grasp module, and assemble the policy directory that
-:meth:`PreAffordPolicy.load` reads.
+(relay), train the pre-grasp module (optionally collect on-policy pushes with the policy so
+far and fine-tune it on all pushes, ``PipelineConfig.onpolicy_pushes``), and assemble the
+policy directory that :meth:`PreAffordPolicy.load` reads.
 
 Every stage is resumable: collection continues where its shards stop, training from
 its last checkpoint, and a finished stage is skipped. Presets:
@@ -17,6 +18,7 @@ its last checkpoint, and a finished stage is skipped. Presets:
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -24,7 +26,13 @@ from pathlib import Path
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.pointnet2 import PointNet2Config
-from preafford.learning.train import RelayConfig, TrainConfig, train_grasp, train_pregrasp
+from preafford.learning.train import (
+    RELAY_LABELS,
+    RelayConfig,
+    TrainConfig,
+    train_grasp,
+    train_pregrasp,
+)
 
 
 @dataclass(frozen=True)
@@ -59,6 +67,21 @@ class PipelineConfig:
     #: trained on together with it; 0 skips them (the paper's recipe, and every preset:
     #: 8,000 of them added to the default preset lowered Ours, see README).
     fitted_trials: int = 0
+    #: On-policy pre-grasp trials (not in the paper): pushes chosen by the first trained
+    #: policy (CollectConfig.proposal_model), labelled by the relay like the others, then
+    #: a fine-tune of the pre-grasp module on all pre-grasp data; 0 skips both.
+    onpolicy_pushes: int = 0
+    #: Steps of that fine-tune: critic + proposal, proposal refinement, affordance.
+    onpolicy_push_steps: tuple[int, int, int] = (1500, 300, 300)
+    #: Wall pivot trials (an extension, not in the paper): collected, labelled by the relay
+    #: with the final grasp module and learned as the pivot module (the policy's pivot/,
+    #: used by the "preafford_pivot" setting); 0: the paper's push alone.
+    pivot_trials: int = 0
+    #: Steps of the pivot module's training (critic + proposal, refinement, affordance);
+    #: its layout is the pre-grasp module's with the pivot action space.
+    pivot_steps: tuple[int, int, int] = (1500, 300, 300)
+    #: CollectConfig.feature_share of the pivot trials (directions preset to the feature).
+    pivot_feature_share: float = 0.5
     #: CollectConfig.feature_share and fitted_share of those extra trials.
     fitted_feature_share: float = 0.6
     fitted_share: float = 0.7
@@ -68,6 +91,12 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.onpolicy_trials < 0 or min(self.onpolicy_steps) < 0:
             raise ValueError("PipelineConfig.onpolicy_trials and onpolicy_steps must be >= 0")
+        if self.pivot_trials < 0 or min(self.pivot_steps) < 0:
+            raise ValueError("PipelineConfig.pivot_trials and pivot_steps must be >= 0")
+        if not 0.0 <= self.pivot_feature_share <= 1.0:
+            raise ValueError("PipelineConfig.pivot_feature_share must be in [0, 1]")
+        if self.onpolicy_pushes < 0 or min(self.onpolicy_push_steps) < 0:
+            raise ValueError("PipelineConfig.onpolicy_pushes and onpolicy_push_steps must be >= 0")
         if self.fitted_trials < 0:
             raise ValueError("PipelineConfig.fitted_trials must be >= 0 (0 skips them)")
         for name in ("fitted_feature_share", "fitted_share"):
@@ -88,11 +117,28 @@ class PipelineConfig:
         """On-policy rounds actually run (none without on-policy trials)."""
         return self.onpolicy_rounds if self.onpolicy_trials else 0
 
-    def onpolicy_train(self, init: Path) -> TrainConfig:
-        """The fine-tune's TrainConfig: the grasp module's, started from ``init``."""
-        critic, proposal, affordance = self.onpolicy_steps
+    def pivot_train(self) -> TrainConfig:
+        """The pivot module's TrainConfig: the pre-grasp module's with the pivot action."""
+        critic, proposal, affordance = self.pivot_steps
         return replace(
-            self.grasp_train,
+            self.pregrasp_train,
+            module=replace(self.pregrasp_train.module, action="pivot"),
+            critic_steps=critic,
+            proposal_steps=proposal,
+            affordance_steps=affordance,
+        )
+
+    def onpolicy_train(self, init: Path, module: str = "grasp") -> TrainConfig:
+        """A fine-tune's TrainConfig: that module's (grasp or pregrasp), started from
+        ``init``, with its on-policy steps."""
+        base, steps = (
+            (self.grasp_train, self.onpolicy_steps)
+            if module == "grasp"
+            else (self.pregrasp_train, self.onpolicy_push_steps)
+        )
+        critic, proposal, affordance = steps
+        return replace(
+            base,
             init=str(init),
             critic_steps=critic,
             proposal_steps=proposal,
@@ -195,7 +241,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     """Run (or resume) every stage into ``out``; returns the summary written to
     ``out/pipeline.json``. The policy lands in ``out/policy``."""
     from preafford.learning.checkpoint import load_module
-    from preafford.policy import PreAffordPolicy
+    from preafford.policy import POLICY_FILE, PreAffordPolicy
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -281,9 +327,75 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             workers,
         ),
     )
+    pre_run = out / "pregrasp"
+    if cfg.onpolicy_pushes:
+        first = out / "policy_first"  # the policy whose pushes are collected
+        if not (first / POLICY_FILE).exists():  # kept on resume: the same proposals
+            PreAffordPolicy(
+                load_module(pre_run / "module", action="push"),
+                load_module(grasp_run / "module", action="grasp"),
+            ).save(first, meta={"pipeline": cfg.name, "stage": "before on-policy pushes"})
+        pregrasp_data.append(out / "data" / "pregrasp_onpolicy")
+        stage(
+            "collect_pregrasp_onpolicy",
+            collect,
+            replace(pcfg, proposal_model=str(first)),
+            pregrasp_data[-1],
+            cfg.onpolicy_pushes,
+            start=cfg.pregrasp_trials + cfg.fitted_trials,  # new placements
+            workers=workers,
+            progress=progress,
+        )
+        run = out / "pregrasp_onpolicy"
+        run.mkdir(parents=True, exist_ok=True)
+        if not (run / RELAY_LABELS).exists():
+            # Same grasp module and c2_hat rule: the relay then labels only the new pushes.
+            shutil.copyfile(pre_run / RELAY_LABELS, run / RELAY_LABELS)
+        pre_summary = stage(
+            "train_pregrasp_onpolicy",
+            train_pregrasp,
+            list(pregrasp_data),
+            grasp_run / "module",
+            run,
+            cfg.onpolicy_train(pre_run / "module", "pregrasp"),
+            cfg.relay,
+            progress,
+            workers,
+        )
+        pre_run = run
+    pivot_module, pivot_summary = None, {}
+    if cfg.pivot_trials:
+        vcfg = CollectConfig(
+            kind="pivot",
+            seed=cfg.seed,
+            n_points=cfg.n_points,
+            feature_share=cfg.pivot_feature_share,
+        )
+        stage(
+            "collect_pivot",
+            collect,
+            vcfg,
+            out / "data" / "pivot",
+            cfg.pivot_trials,
+            workers=workers,
+            progress=progress,
+        )
+        pivot_summary = stage(
+            "train_pivot",
+            train_pregrasp,
+            [out / "data" / "pivot"],
+            grasp_run / "module",
+            out / "pivot",
+            cfg.pivot_train(),
+            cfg.relay,
+            progress,
+            workers,
+        )
+        pivot_module = load_module(out / "pivot" / "module", action="pivot")
     policy = PreAffordPolicy(
-        load_module(out / "pregrasp" / "module", action="push"),
+        load_module(pre_run / "module", action="push"),
         load_module(grasp_run / "module", action="grasp"),
+        pivot_module=pivot_module,
     )
     summary = {
         "config": cfg.to_dict(),
@@ -295,12 +407,15 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             "onpolicy_rounds": cfg.rounds,
             "pregrasp_trials": cfg.pregrasp_trials,
             "fitted_pregrasp_trials": cfg.fitted_trials,
+            "onpolicy_pregrasp_trials": cfg.onpolicy_pushes,
+            "pivot_trials": cfg.pivot_trials,
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),
         },
         "validation": {
             "grasp": grasp_summary.get("metrics"),
             "pregrasp": pre_summary.get("metrics"),
+            **({"pivot": pivot_summary.get("metrics")} if pivot_summary else {}),
         },
     }
     policy.save(

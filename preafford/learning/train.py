@@ -52,7 +52,7 @@ import torch
 from torch import Tensor
 
 from preafford.learning.checkpoint import checkpoint_paths, load_module, save_module
-from preafford.learning.dataset import TrialStore
+from preafford.learning.dataset import PREGRASP_ACTIONS, TrialStore
 from preafford.learning.networks import (
     Module,
     ModuleConfig,
@@ -72,6 +72,8 @@ VAL_REMAINDER = 4
 PENALTY_DISPLACEMENT_SCALE = 0.15
 #: Scale b (rad) of the rotation penalty p_r.
 PENALTY_ROTATION_SCALE = 1.0
+#: The relay's labels in a pre-grasp run directory (resumable; see train_pregrasp).
+RELAY_LABELS = "relay_labels.json"
 #: Observations per relay batch, and how many trials the relay labels between writes of
 #: the labels so far (an interrupt resumes there; a multiple of the batch).
 RELAY_BATCH = 16
@@ -86,8 +88,12 @@ PUSH_SUCCESS_RISE = 0.4
 FALLBACK_PUSH_SHARE = 0.1
 #: A successful validation action is covered when one of 20 proposals lies within this
 #: geometric loss of it: 0.05 m for a push ((0.05 / 0.2)^2 in normalised units), 20
-#: degrees for a grasp (chordal 4 (1 - cos 20 deg)).
-COVERAGE_DISTANCE = {"push": (0.05 / 0.2) ** 2, "grasp": 4 * (1 - math.cos(math.radians(20)))}
+#: degrees for a grasp (chordal 4 (1 - cos 20 deg)) or a pivot's direction (2 (1 - cos)).
+COVERAGE_DISTANCE = {
+    "push": (0.05 / 0.2) ** 2,
+    "grasp": 4 * (1 - math.cos(math.radians(20))),
+    "pivot": 2 * (1 - math.cos(math.radians(20))),
+}
 #: Affordance training: object and environment points sampled per observation.
 AFFORDANCE_OBJECT_POINTS = 48
 AFFORDANCE_ENV_POINTS = 16
@@ -818,8 +824,8 @@ def relay_labels(
     can resume.
     """
     store = TrialStore(dirs)
-    if store.kind != "pregrasp":
-        raise ValueError(f"{dirs}: expected pre-grasp trials, got {store.kind}")
+    if store.kind not in PREGRASP_ACTIONS:
+        raise ValueError(f"{dirs}: expected pre-grasp or pivot trials, got {store.kind}")
     batch = batch or RELAY_BATCH
     rows_every = rows_every or RELAY_SAVE_EVERY
     dev = torch.device(device)
@@ -998,6 +1004,7 @@ def load_pregrasp_examples(
     """One example per pre-grasp trial; the reward is recomputed from the stored c2_hat
     values with ``cfg`` (so a stored label file serves any reward rule)."""
     store = TrialStore(dirs)
+    _, key = PREGRASP_ACTIONS[store.kind]
     by_index = {r["index"]: r for r in labels}
     out = []
     for i, m in enumerate(store.meta):
@@ -1008,7 +1015,7 @@ def load_pregrasp_examples(
                 i,
                 "before_",
                 [m["contact_index"]],
-                [m["displacement"]],
+                [m[key]],
                 [reward],
                 [success],
                 m,
@@ -1045,9 +1052,15 @@ def train_pregrasp(
     """Label the pre-grasp trials with the grasp module (and verify its successes when
     ``relay.verify_successes``, on ``workers`` processes), then train C1 + P1 and A1."""
     t0 = time.perf_counter()
+    kind = TrialStore(dirs).kind
+    if kind not in PREGRASP_ACTIONS or PREGRASP_ACTIONS[kind][0] != cfg.module.action:
+        raise ValueError(
+            f"{[str(d) for d in dirs]} hold {kind} trials, which a {cfg.module.action!r} module "
+            f"cannot learn from (pushes: action 'push', pivots: action 'pivot')"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    labels_file = out / "relay_labels.json"
+    labels_file = out / RELAY_LABELS
     weights = hashlib.sha256(checkpoint_paths(grasp_model)[0].read_bytes()).hexdigest()
     rule = {k: getattr(relay, k) for k in C2_RULE_FIELDS}
     if labels_file.exists():

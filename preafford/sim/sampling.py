@@ -160,6 +160,33 @@ def sample_pivot(
     return Pivot(tuple(map(float, point)), (math.cos(ang), math.sin(ang)))
 
 
+#: How far (m) :func:`observed_pivot_point` lowers a point at most: below
+#: ``PivotConfig.max_contact_distance`` (0.02 m), so the contact stays on the object.
+PIVOT_MAX_DROP = 0.015
+
+
+def observed_pivot_point(
+    points: np.ndarray,
+    is_object: np.ndarray,
+    index: int,
+    height_fraction: float = DEFAULT_SIM.pivot.contact_height_fraction,
+) -> tuple[float, float, float]:
+    """The pivot contact a learned module means by observed object point ``index``: the
+    point, lowered to ``height_fraction`` of the observed object's height above its
+    lowest seen point when it lies higher (a point on the top face names the line the
+    fingers come along; they press the end face at that height, see
+    ``PivotConfig.contact_height_fraction``), by at most ``PIVOT_MAX_DROP`` (the contact
+    stays within the primitive's reach of the surface). Reads only the observation."""
+    if not 0.0 < height_fraction < 1.0:
+        raise ValueError(f"height_fraction must be in (0, 1), got {height_fraction}")
+    z = np.asarray(points)[np.asarray(is_object, bool), 2]
+    if not len(z) or not bool(is_object[index]):
+        raise ValueError(f"point {index} is not an observed object point")
+    x, y, pz = (float(v) for v in points[index])
+    lowered = float(z.min()) + height_fraction * float(z.max() - z.min())
+    return (x, y, min(pz, max(lowered, pz - PIVOT_MAX_DROP)))
+
+
 def pivot_contact(
     obj: ObjectSpec,
     state: ObjectState,
