@@ -779,6 +779,10 @@ def test_pivot_trials_train_a_pivot_module_with_the_relay(grasp_run, tmp_path):
     assert a.meta["contact"][:2] == pytest.approx(seen[:2].tolist(), abs=1e-3)
     assert a.meta["contact"][2] <= seen[2] + 1e-3
     collect(cfg, tmp_path / "piv", 8, workers=1, progress=False)
+    metas = TrialStore(tmp_path / "piv").meta
+    # Scripted contacts (the oracle's end-face point) always aim at the feature.
+    assert {m["sampler"] for m in metas} == {"scripted", "mixture"}
+    assert all(m["preset_direction"] for m in metas if m["sampler"] == "scripted")
     out, _ = grasp_run
     summary = train_pregrasp(
         [tmp_path / "piv"], out / "module", tmp_path / "run", tiny("pivot"), progress=False
@@ -842,3 +846,24 @@ def test_a_policy_with_a_pivot_module_pivots_when_c3_predicts_more_than_c1(
     assert back.pivot_module is not None and back.pivot_module.config.action == "pivot"
     with pytest.raises(ValueError, match="pivot module must have the pivot action space"):
         PreAffordPolicy(policy.pregrasp, policy.grasp_module, pivot_module=policy.pregrasp)
+
+
+def test_a_verification_that_kills_its_process_counts_as_not_verified(datasets, monkeypatch):
+    from pathlib import Path
+
+    from preafford.learning import collect as collect_mod
+    from preafford.learning.collect import _crashed
+    from preafford.learning.train import verify_successes
+
+    store = TrialStore([datasets / "pre"])
+    labels = [{"index": m["index"], "success": True} for m in store.meta[:3]]
+
+    def pool(job, positions, workers, fn):  # the first check crashed its process twice
+        yield _crashed(positions[0])
+        for p in positions[1:]:
+            yield int(store.meta[p]["index"]), True
+
+    monkeypatch.setattr(collect_mod, "_local_results", pool)
+    relay = RelayConfig(verify_successes=True)
+    verify_successes([datasets / "pre"], Path("unused"), labels, relay, 2, progress=False)
+    assert [r["verified"] for r in labels] == [False, True, True]

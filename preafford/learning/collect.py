@@ -94,8 +94,9 @@ class CollectConfig:
     #: pushed against a wall) and easy ones (which mostly topple).
     pushed_share: float = 0.9
     pushed_share_easy: float = 0.2
-    #: Grasp trials: share of the pushed ones placed with the object's long axis along the
-    #: push (the states in which flat objects become graspable); the rest have random yaw.
+    #: Grasp and pivot trials: share of the pushed ones placed with the object's long axis
+    #: along the push (the states in which flat objects become graspable, and a slab meets
+    #: a wall with its end face); the rest have random yaw.
     aligned_share: float = 0.7
     #: Grasp trials: share of axis-aligned grasps (first collision-free of the object's
     #: axis grasps), of near-vertical top-down grasps, the rest from the hemisphere.
@@ -145,6 +146,12 @@ class CollectConfig:
     #: drawn lengths 1.7 % of the pushes succeed (measured: fitted ones raise that, but a
     #: pre-grasp module trained on both did not do better, see README).
     fitted_share: float = 0.0
+    #: Pivot trials: share whose contact is the observed object point nearest (across the
+    #: direction) to the scripted contact on the end face away from the feature
+    #: (sampling.pivot_contact, an oracle like the grasp trials' axis grasps), the
+    #: direction aimed at the feature; the rest at a random visible point. Random pivots
+    #: alone stood a slab up at the wall 5 times in 1,006 trials (verified).
+    pivot_scripted_share: float = 0.5
     #: Pre-grasp placement: distance range (m) of the object from the feature.
     feature_distance: tuple[float, float] = (0.0, 0.25)
     #: The success share training aims for; reported by `data stats` and used to
@@ -190,6 +197,7 @@ class CollectConfig:
             "fitted_share",
             "pivot_share",
             "explore_share",
+            "pivot_scripted_share",
             "target_success_share",
         ):
             v = getattr(self, name)
@@ -240,6 +248,7 @@ ADDED_FIELDS = (
     "fitted_share",
     "prior_pushes",
     "explore_share",
+    "pivot_scripted_share",
 )
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
@@ -657,31 +666,58 @@ def _before_after(
 
 
 def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
-    """A wall pivot (an extension) at a random visible object point, its direction
-    uniform or (``feature_share``) towards the nearest feature; in ``pushed_share`` of
-    the trials the object is first pushed onto its feature (against the wall, over the
-    edge), the states where a pivot can stand it up."""
+    """A wall pivot (an extension): the object placed near a random feature and, in
+    ``pushed_share`` of the trials, first pushed onto it (against the wall, over the
+    edge; ``aligned_share`` of those with the long axis along the push), the states where
+    a pivot can stand it up. The contact is the point nearest the scripted one with the
+    direction aimed at the feature (``pivot_scripted_share``), or a random visible object
+    point with a direction uniform or (``feature_share``) aimed at the nearest feature."""
     rng = trial_rng(cfg, index)
     scene, obj, meta = _draw_setup(cfg, rng)
-    feature, state = place_near_random_feature(scene, obj, rng, cfg.feature_distance)
+    feature = scene.feature(str(rng.choice([f.name for f in scene.features])))
+    will_push = bool(rng.uniform() < cfg.pushed_share)
+    yaw = None
+    if will_push and rng.uniform() < cfg.aligned_share:
+        ax, ay = feature.approach
+        long_axis = int(np.argmax(obj.extents[:2]))  # 0: object x, 1: object y
+        yaw = math.atan2(ay, ax) - long_axis * math.pi / 2 + rng.normal(0.0, PREP_ANGLE_STD)
+    seed = int(rng.integers(0, 2**31 - 1))
+    state = place(scene, obj, seed=seed, near=feature.name, distance=cfg.feature_distance, yaw=yaw)
     prepared = False
-    if rng.uniform() < cfg.pushed_share:
+    if will_push:
         pushed, out = push(scene, obj, state, _feature_push(scene, obj, state, rng))
         if out.safe:
             state, prepared = pushed, True
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
     obj_idx = np.flatnonzero(obs.is_object)
-    idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
-    preset = bool(rng.uniform() < cfg.feature_share)
-    _, _, toward = scene.nearest_feature(obs.points[idx])
+    scripted = bool(rng.uniform() < cfg.pivot_scripted_share)
+    if scripted:
+        _, _, toward = scene.nearest_feature(state.position)
+        u = np.asarray(sample_pivot(np.zeros(3), rng, toward=toward).direction)
+        try:
+            oracle = np.asarray(pivot_contact(obj, state, u))
+        except ValueError:  # no end face at that height along u (e.g. open scissors)
+            scripted = False
+    if scripted:
+        # Nearest across the direction: the line the fingers come along.
+        across = (obs.points[obj_idx, :2] - oracle[:2]) @ np.array([-u[1], u[0]])
+        along = (obs.points[obj_idx, :2] - oracle[:2]) @ u
+        idx = int(obj_idx[np.argmin(np.abs(across) + 0.1 * np.abs(along))])
+        preset = True
+    else:
+        idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
+        preset = bool(rng.uniform() < cfg.feature_share)
+        _, _, toward = scene.nearest_feature(obs.points[idx])
+        u = np.asarray(sample_pivot(np.zeros(3), rng, toward=toward if preset else None).direction)
     point = observed_pivot_point(obs.points, obs.is_object, idx)
-    action = sample_pivot(np.asarray(point), rng, toward=toward if preset else None)
+    action = Pivot(point, (float(u[0]), float(u[1])))
     after, out = pivot(scene, obj, state, action)
     arrays, observed_after = _before_after(cfg, scene, obj, obs, state, after, out, rng)
     meta.update(
         feature=feature.name,
-        sampler="mixture",
+        sampler="scripted" if scripted else "mixture",
         prepared=prepared,
+        aligned=yaw is not None,
         preset_direction=preset,
         contact_index=idx,
         contact=list(action.contact),

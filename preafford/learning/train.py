@@ -975,7 +975,7 @@ def verify_successes(
     interrupted verification resumes. Returns ``labels`` (updated in place)."""
     import os
 
-    from preafford.learning.collect import _local_results
+    from preafford.learning.collect import Trial, _local_results
 
     store = TrialStore(dirs)
     position = {m["index"]: i for i, m in enumerate(store.meta)}
@@ -987,7 +987,11 @@ def verify_successes(
     workers = workers or os.cpu_count() or 1
     results = _local_results(job, [position[r["index"]] for r in todo], workers, verify_push)
     bar = tqdm(total=len(todo), desc="verify pushes", disable=not progress)
-    for n, (index, ok) in enumerate(results, 1):
+    for n, result in enumerate(results, 1):
+        if isinstance(result, Trial):  # the check killed its process twice: not verified
+            index, ok = int(store.meta[result.meta["index"]]["index"]), False
+        else:
+            index, ok = result
         by_index[index]["verified"] = ok
         bar.update(1)
         if on_rows is not None and n % VERIFY_SAVE_EVERY == 0:
