@@ -665,6 +665,17 @@ def _before_after(
     return arrays, observed_after
 
 
+#: Pivot trials with a scripted contact: the observed point picked minimises its distance
+#: across the direction plus this share of its distance along it (the line matters, the
+#: point on it hardly: the fingers come along it from behind the object).
+PIVOT_ALONG_WEIGHT = 0.1
+
+
+def _pivot_direction(rng: np.random.Generator, toward: np.ndarray | None) -> np.ndarray:
+    """A unit pivot direction: uniform, or around ``toward`` (sampling.sample_pivot's)."""
+    return np.asarray(sample_pivot(np.zeros(3), rng, toward=toward).direction)
+
+
 def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
     """A wall pivot (an extension): the object placed near a random feature and, in
     ``pushed_share`` of the trials, first pushed onto it (against the wall, over the
@@ -693,7 +704,7 @@ def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
     scripted = bool(rng.uniform() < cfg.pivot_scripted_share)
     if scripted:
         _, _, toward = scene.nearest_feature(state.position)
-        u = np.asarray(sample_pivot(np.zeros(3), rng, toward=toward).direction)
+        u = _pivot_direction(rng, toward)
         try:
             oracle = np.asarray(pivot_contact(obj, state, u))
         except ValueError:  # no end face at that height along u (e.g. open scissors)
@@ -702,13 +713,13 @@ def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
         # Nearest across the direction: the line the fingers come along.
         across = (obs.points[obj_idx, :2] - oracle[:2]) @ np.array([-u[1], u[0]])
         along = (obs.points[obj_idx, :2] - oracle[:2]) @ u
-        idx = int(obj_idx[np.argmin(np.abs(across) + 0.1 * np.abs(along))])
+        idx = int(obj_idx[np.argmin(np.abs(across) + PIVOT_ALONG_WEIGHT * np.abs(along))])
         preset = True
     else:
         idx = int(obj_idx[int(rng.integers(0, len(obj_idx)))])
         preset = bool(rng.uniform() < cfg.feature_share)
         _, _, toward = scene.nearest_feature(obs.points[idx])
-        u = np.asarray(sample_pivot(np.zeros(3), rng, toward=toward if preset else None).direction)
+        u = _pivot_direction(rng, toward if preset else None)
     point = observed_pivot_point(obs.points, obs.is_object, idx)
     action = Pivot(point, (float(u[0]), float(u[1])))
     after, out = pivot(scene, obj, state, action)
