@@ -21,7 +21,7 @@ from preafford.learning.train import (
     train_grasp,
     train_pregrasp,
 )
-from preafford.policy import SETTINGS, PreAffordPolicy
+from preafford.policy import PIVOT_SETTING, SETTINGS, PreAffordPolicy
 
 TINY = TINY_BACKBONE
 DATA = dict(n_points=256, shard_size=8, shapes_per_category=5, scene_variants=3)
@@ -407,7 +407,7 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     assert isinstance(plan.action, Push if plan.verdict == "pregrasp" else Grasp)
     assert plan.action.contact in {tuple(map(float, p)) for p in obs.points[obs.is_object]}
     assert plan.grasp_proposals == sorted(plan.grasp_proposals, key=lambda g: -g.score)
-    for name in SETTINGS:
+    for name in (s for s in SETTINGS if s != PIVOT_SETTING):  # no pivot module here
         run = policy.baseline(name).run(scene, obj, state, seed=0)
         assert run.steps, name
         pushes = sum(isinstance(s.action, Push) for s in run.steps)
@@ -803,7 +803,7 @@ def test_a_policy_with_a_pivot_module_pivots_when_c3_predicts_more_than_c1(
     from preafford.geometry import make_object, make_scene
     from preafford.learning.checkpoint import load_module
     from preafford.learning.networks import Module
-    from preafford.policy import PIVOT_SETTING, PolicyConfig
+    from preafford.policy import PolicyConfig
     from preafford.sim import Pivot, PivotOutcome, Push, place
     from preafford.sim.sampling import observed_pivot_point
 
