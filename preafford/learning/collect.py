@@ -300,6 +300,13 @@ SLOPE_STOP = (0.003, 0.05)
 PREP_ANGLE_STD = math.radians(10.0)
 
 
+def _aligned_yaw(feature, obj: ObjectSpec, rng: np.random.Generator) -> float:
+    """A placement yaw with the object's long axis along ``feature``'s approach (noisy)."""
+    ax, ay = feature.approach
+    long_axis = int(np.argmax(obj.extents[:2]))  # 0: object x, 1: object y
+    return math.atan2(ay, ax) - long_axis * math.pi / 2 + rng.normal(0.0, PREP_ANGLE_STD)
+
+
 def _feature_push(
     scene: SceneSpec, obj: ObjectSpec, state: ObjectState, rng: np.random.Generator
 ) -> Push:
@@ -486,9 +493,7 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
     will_push = bool(rng.uniform() < (cfg.pushed_share if obj.hard else cfg.pushed_share_easy))
     yaw = None
     if will_push and near is not None and rng.uniform() < cfg.aligned_share:
-        ax, ay = scene.feature(near).approach
-        long_axis = int(np.argmax(obj.extents[:2]))  # 0: object x, 1: object y
-        yaw = math.atan2(ay, ax) - long_axis * math.pi / 2 + rng.normal(0.0, PREP_ANGLE_STD)
+        yaw = _aligned_yaw(scene.feature(near), obj, rng)
     state = place(scene, obj, seed=int(rng.integers(0, 2**31 - 1)), near=near, yaw=yaw)
     pushed = pivoted = False
     if will_push:
@@ -621,17 +626,8 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
         contact_index=idx,
         contact=list(action.contact),
         displacement=list(action.displacement),
-        contacted=out.contacted,
-        moved=float(np.linalg.norm(out.object_displacement)),
-        rotation=out.rotation,
-        yaw_change=out.yaw_change,
         gripper_object_displacement=out.gripper_object_displacement,
-        fell_off=out.flags.fell_off,
-        gripper_collision=out.flags.gripper_collision,
-        start_in_collision=out.flags.start_in_collision,
-        blew_up=out.flags.blew_up,
-        safe=out.safe,
-        observed_after=observed_after,
+        **_outcome_meta(out, observed_after),
     )
     return Trial(arrays, meta)
 
@@ -665,6 +661,22 @@ def _before_after(
     return arrays, observed_after
 
 
+def _outcome_meta(out, observed_after: bool) -> dict:
+    """The metadata a push's or a pivot's outcome gives the relay's penalties and flags."""
+    return {
+        "contacted": out.contacted,
+        "moved": float(np.linalg.norm(out.object_displacement)),
+        "rotation": out.rotation,
+        "yaw_change": out.yaw_change,
+        "fell_off": out.flags.fell_off,
+        "gripper_collision": out.flags.gripper_collision,
+        "start_in_collision": out.flags.start_in_collision,
+        "blew_up": out.flags.blew_up,
+        "safe": out.safe,
+        "observed_after": observed_after,
+    }
+
+
 #: Pivot trials with a scripted contact: the observed point picked minimises its distance
 #: across the direction plus this share of its distance along it (the line matters, the
 #: point on it hardly: the fingers come along it from behind the object).
@@ -689,9 +701,7 @@ def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
     will_push = bool(rng.uniform() < cfg.pushed_share)
     yaw = None
     if will_push and rng.uniform() < cfg.aligned_share:
-        ax, ay = feature.approach
-        long_axis = int(np.argmax(obj.extents[:2]))  # 0: object x, 1: object y
-        yaw = math.atan2(ay, ax) - long_axis * math.pi / 2 + rng.normal(0.0, PREP_ANGLE_STD)
+        yaw = _aligned_yaw(feature, obj, rng)
     seed = int(rng.integers(0, 2**31 - 1))
     state = place(scene, obj, seed=seed, near=feature.name, distance=cfg.feature_distance, yaw=yaw)
     prepared = False
@@ -733,20 +743,11 @@ def pivot_trial(cfg: CollectConfig, index: int) -> Trial:
         contact_index=idx,
         contact=list(action.contact),
         direction=list(action.direction),
-        contacted=out.contacted,
-        moved=float(np.linalg.norm(out.object_displacement)),
-        rotation=out.rotation,
         tilt=out.tilt,
-        yaw_change=out.yaw_change,
         # The fingertips ride the end face up by design: no relative displacement (p_d 1).
         gripper_object_displacement=0.0,
         reason=out.reason,
-        fell_off=out.flags.fell_off,
-        gripper_collision=out.flags.gripper_collision,
-        start_in_collision=out.flags.start_in_collision,
-        blew_up=out.flags.blew_up,
-        safe=out.safe,
-        observed_after=observed_after,
+        **_outcome_meta(out, observed_after),
     )
     return Trial(arrays, meta)
 

@@ -171,9 +171,10 @@ class ActionSpace(ABC):
     def decode(self, net: Tensor) -> Tensor:
         """(..., dim) network tensors (any, e.g. a decoder output) -> (..., interface_dim)."""
 
-    @abstractmethod
     def symmetric_targets(self, target: Tensor) -> Tensor:
-        """(..., dim) -> (..., S, dim): the S network tensors that mean the same action."""
+        """(..., dim) -> (..., S, dim): the S network tensors that mean the same action
+        (S = 1 unless a space overrides this: no symmetry)."""
+        return target.unsqueeze(-2)
 
     @abstractmethod
     def distance(self, pred: Tensor, target: Tensor) -> Tensor:
@@ -215,9 +216,6 @@ class PushSpace(ActionSpace):
 
     def decode(self, net: Tensor) -> Tensor:
         return net * self.scale
-
-    def symmetric_targets(self, target: Tensor) -> Tensor:
-        return target.unsqueeze(-2)
 
     def distance(self, pred: Tensor, target: Tensor) -> Tensor:
         """Squared L2 distance in normalised units ((m / scale)^2)."""
@@ -270,9 +268,6 @@ class PivotSpace(ActionSpace):
 
     def decode(self, net: Tensor) -> Tensor:
         return self.clip(net)
-
-    def symmetric_targets(self, target: Tensor) -> Tensor:
-        return target.unsqueeze(-2)
 
     def distance(self, pred: Tensor, target: Tensor) -> Tensor:
         """Squared distance of the unit vectors, 2 (1 - cos angle), in [0, 4]."""
