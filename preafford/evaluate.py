@@ -456,9 +456,9 @@ def object_dir_categories(root: Path) -> list[tuple[str, str, str, str]]:
 def default_settings(model: str | None = None) -> list[str]:
     """Every setting of SETTING_LABELS; the pivot one only when the model has a pivot
     module."""
-    from preafford.policy import PIVOT_DIR, PIVOT_SETTING, _policy_root
+    from preafford.policy import PIVOT_SETTING, has_pivot_module
 
-    has_pivot = (_policy_root(model) / PIVOT_DIR).is_dir()
+    has_pivot = has_pivot_module(model)
     return [s for s in SETTING_LABELS if has_pivot or s != PIVOT_SETTING]
 
 

@@ -156,6 +156,12 @@ def _policy_root(path: str | Path | None) -> Path:
     return root
 
 
+def has_pivot_module(path: str | Path | None = None) -> bool:
+    """Whether the policy directory at ``path`` (the shipped default: None) holds a wall
+    pivot module (``pivot/``)."""
+    return (_policy_root(path) / PIVOT_DIR).is_dir()
+
+
 def _policy_record(root: Path) -> dict:
     if not (root / POLICY_FILE).exists():
         return {}
@@ -353,7 +359,7 @@ class PreAffordPolicy:
         pre = load_module(root / "pregrasp", action="push", device=device)
         gr = load_module(root / "grasp", action="grasp", device=device)
         piv = None
-        if (root / PIVOT_DIR).is_dir():
+        if has_pivot_module(root):
             piv = load_module(root / PIVOT_DIR, action="pivot", device=device)
         return cls(pre, gr, cfg, settings.get("meta", {}), piv)
 
@@ -509,9 +515,12 @@ class PreAffordPolicy:
         if self.pivot_module is None:
             raise ValueError("this policy has no pivot module: it cannot propose pivots")
 
+        pressed: dict[int, tuple[float, float, float]] = {}  # once per point, not per proposal
+
         def make(i: int, _point, direction, score: float) -> ScoredPivot:
-            contact = observed_pivot_point(obs.points, obs.is_object, i)
-            return ScoredPivot(i, contact, direction, score)
+            if i not in pressed:
+                pressed[i] = observed_pivot_point(obs.points, obs.is_object, i)
+            return ScoredPivot(i, pressed[i], direction, score)
 
         return self._proposals_at(
             obs,
