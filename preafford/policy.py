@@ -470,7 +470,7 @@ class PreAffordPolicy:
             return []
         self._seed(obs, salt + int(idx[0]))
         f, p = features[0, idx], enc.xyz[0, idx]
-        props = module.action_space.clip(module.propose(f, p, m, self._gen))
+        props = module.propose(f, p, m, self._gen)
         scores = module.critic(f, p, props).cpu().numpy()
         values = module.action_space.decode(props)
         if enc.turn:  # back from the network frame to the world

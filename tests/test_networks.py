@@ -410,6 +410,28 @@ def test_push_proposals_are_clipped_into_the_collected_length_range():
     assert torch.equal(GRASP.clip(rot), rot)
 
 
+def test_push_module_proposes_and_labels_only_pushes_inside_the_collected_range():
+    """A decoder whose outputs leave the range (a final layer scaled up 100x) still gives
+    proposals of collected length, and the affordance labels (A1's targets) score those
+    same clipped pushes, as the policy does."""
+    from preafford.sim.sampling import PUSH_LENGTH_RANGE
+
+    torch.manual_seed(0)
+    module = Module(ModuleConfig(action="push", backbone=TINY)).eval()
+    last = [m for m in module.proposal_head.decoder.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(100.0)
+        last.bias.fill_(50.0)
+    fk, pk = torch.rand(1, 4, 160), torch.rand(1, 4, 3)
+    props = module.propose(fk[0], pk[0], 16, torch.Generator().manual_seed(2))
+    lengths = PUSH.decode(props).norm(dim=-1)
+    lo, hi = PUSH_LENGTH_RANGE
+    assert torch.all((lengths >= lo - 1e-6) & (lengths <= hi + 1e-6))
+    assert torch.isclose(lengths, torch.tensor(hi)).float().mean() > 0.9  # really clipped
+    labels = module.affordance_labels(fk, pk, n=16, generator=torch.Generator().manual_seed(2))
+    torch.testing.assert_close(labels[0], module.critic(fk[0], pk[0], props).mean(-1))
+
+
 def test_pivot_space_keeps_directions_unit_and_turns_them_like_pushes():
     from preafford.learning.networks import PIVOT, rotate_actions
 

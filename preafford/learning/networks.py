@@ -569,7 +569,9 @@ class Module(nn.Module):
     def propose(
         self, feat_at_point: Tensor, point: Tensor, n: int, generator: torch.Generator | None = None
     ) -> Tensor:
-        """n proposals per query point from z ~ N(0, I).
+        """n proposals per query point from z ~ N(0, I), clipped into the action space's
+        collected range (so the policy, the affordance labels and the coverage metric all
+        score the same actions).
 
         feat_at_point (B, F), point (B, 3) -> (B, n, D) actions in the network
         representation (feed them to :meth:`critic`; ``action_space.decode`` gives
@@ -587,7 +589,7 @@ class Module(nn.Module):
         )
         feat = feat_at_point.unsqueeze(1).expand(batch, n, -1)
         pts = point.unsqueeze(1).expand(batch, n, -1)
-        return self.proposal_head.decode(feat, pts, z)
+        return self.action_space.clip(self.proposal_head.decode(feat, pts, z))
 
     def critic_raw(self, feat_at_point: Tensor, point: Tensor, action: Tensor) -> Tensor:
         """feat_at_point (B, F), point (B, 3), action (B, M, D) -> (B, M) raw outputs
