@@ -41,7 +41,7 @@ import numpy as np
 import viser
 from scipy.spatial.transform import Rotation
 
-from explorer.controller import Controller, StepResult, WorldView
+from explorer.controller import MAX_AUTO_STEPS, Controller, StepResult, WorldView
 from preafford.config import DEFAULT_SIM
 from preafford.geometry import SCENES
 from preafford.record import PARK_Z, heatmap_colors
@@ -546,6 +546,9 @@ class ExplorerApp:
         )
 
     def run_auto(self, client: viser.ClientHandle | None = None) -> list[StepResult]:
+        """The closed loop from the current state, with at most "Max pushes" pushes (the
+        field holds whole numbers; the controller refuses one out of range)."""
+        limit = int(self.max_pushes_input.value)
         note = self.notify(client, "Auto", "closed-loop policy running ...", loading=True)
 
         def step_done(result: StepResult) -> None:
@@ -553,7 +556,7 @@ class ExplorerApp:
             self._report(client, result)
 
         try:
-            results = self.controller.auto(animate=self.animate, on_step=step_done)
+            results = self.controller.auto(animate=self.animate, on_step=step_done, max_steps=limit)
         finally:
             if note is not None:
                 note.remove()
@@ -670,6 +673,14 @@ class ExplorerApp:
             def _(event: viser.GuiEvent) -> None:
                 self.run_grasp(event.client, at_selection=True)
 
+            self.max_pushes_input = gui.add_number(
+                "Max pushes",
+                self.controller.policy.config.max_steps,
+                min=0,
+                max=MAX_AUTO_STEPS,
+                step=1,
+                hint="Auto pushes at most this often, then grasps (the policy's max_steps)",
+            )
             auto = gui.add_button("Auto (closed loop)", color="violet")
 
             @auto.on_click

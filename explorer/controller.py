@@ -63,6 +63,8 @@ PICK_DEPTH_SLAB = 0.02
 MIN_PUSH_LENGTH = 0.001
 #: Longest push (m): the simulator's own limit.
 MAX_PUSH_LENGTH = DEFAULT_SIM.push.max_displacement
+#: Most pushes one Auto run may be asked for (the policy's own limit is its max_steps).
+MAX_AUTO_STEPS = 100
 #: Grasp proposals kept in a view (drawn as gripper glyphs).
 VIEW_GRASPS = 8
 #: Observation seeds of a session: base * OBS_SEED_STRIDE + running count.
@@ -573,8 +575,14 @@ class Controller:
     ) -> list[StepResult]:
         """Run the closed-loop policy from the current state (pushes until c2_hat >= theta_g
         or the step limit, then a grasp); every step is logged and animated."""
-        if max_steps is not None and (isinstance(max_steps, bool) or not 0 <= max_steps <= 100):
-            raise ValueError(f"max_steps must be an integer in 0..100, got {max_steps!r}")
+        if max_steps is not None and (
+            isinstance(max_steps, bool)
+            or not isinstance(max_steps, int)
+            or not 0 <= max_steps <= MAX_AUTO_STEPS
+        ):
+            raise ValueError(
+                f"max_steps must be an integer in 0..{MAX_AUTO_STEPS}, got {max_steps!r}"
+            )
         with self._lock:
             frame = self._live_frame("run the policy")
             results: list[StepResult] = []

@@ -96,8 +96,9 @@ class PolicyConfig:
     #: ranks points high whose grasps all collide; scoring more candidates finds the
     #: points where a collision-free grasp exists.
     grasp_candidates: int = 64
-    #: Pushes of the closed loop before the grasp is tried anyway.
-    max_steps: int = 4
+    #: Pushes of the closed loop before the grasp is tried anyway (the paper sets no
+    #: limit; 12 was chosen on a validation seed, see the README's Evaluation).
+    max_steps: int = 12
     #: Grasp instead of pushing when the best push's C1 score (its predicted rise of
     #: c2_hat, eq. 8) is below this: no push is expected to help, and a push can only
     #: lose the object. None: the paper's rule (push whenever c2_hat < theta_g).

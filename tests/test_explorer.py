@@ -236,6 +236,27 @@ def test_auto_runs_the_closed_loop_and_logs_policy_steps(ctl):
         assert ctl.view().terminal
 
 
+def test_max_pushes_input_limits_the_auto_run(ctl):
+    """The Max pushes field starts at the policy's max_steps; at 0 Auto grasps at once, and
+    a limit out of range is refused before anything runs."""
+    server = make_server(port=0)
+    try:
+        ui = ExplorerApp(server, ctl)
+        assert not ctl.view().history
+        assert ui.max_pushes_input.value == ctl.policy.config.max_steps
+        ui.max_pushes_input.value = 150  # typed past the field's max
+        with pytest.raises(ValueError, match="integer in 0..100, got 150"):
+            ui.run_auto()
+        assert not ctl.view().history  # nothing ran
+        with pytest.raises(ValueError, match="integer in 0..100"):
+            ctl.auto(max_steps=2.5)
+        ui.max_pushes_input.value = 0
+        results = ui.run_auto()
+        assert len(results) == 1 and isinstance(results[0].action, Grasp)
+    finally:
+        server.stop()
+
+
 def test_actions_from_two_threads_are_serialised(ctl, monkeypatch):
     """A push in one thread and an undo arriving mid-push in another: the undo waits for
     the push and then undoes it (it would fail with "nothing to undo" otherwise)."""
