@@ -348,6 +348,8 @@ def evaluate(
     typer.echo(report["markdown2"])
     typer.echo("\nHow the episodes ended (train / test, all scenes)\n")
     typer.echo(report["markdown_endings"])
+    typer.echo("\nWhy the loop stopped pushing (train / test, all scenes)\n")
+    typer.echo(report["markdown_stops"])
     if "markdown3" in report:
         typer.echo("\nTable III: pre-grasping and success rates in multi (%)\n")
         typer.echo(report["markdown3"])

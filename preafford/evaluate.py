@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from preafford.geometry import SCENES, SPLITS
+from preafford.policy import STOP_REASONS
 from preafford.sim.primitives import GRASP_CAUSES
 
 SETTING_LABELS = {
@@ -62,6 +63,9 @@ ENDINGS = (
     *(f"grasp_{c}" for c in GRASP_CAUSES),
     "error",
 )
+#: Why the episode's loop stopped pushing (``trials.jsonl`` "stop", counted per cell as
+#: "stopped"): preafford.policy.STOP_REASONS, or "error".
+STOPS = (*STOP_REASONS, "error")
 Z95 = 1.959963984540054
 
 
@@ -201,6 +205,7 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
             "c2_first": c2[0] if c2 else None,
             "c2": [round(float(v), 4) for v in c2],
             "ended": ending(run),
+            "stop": run.stop,
             "error": "",
         }
     except Exception as exc:  # noqa: BLE001 - counted as a failed, flagged trial
@@ -213,6 +218,7 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
             "c2_first": None,
             "c2": [],
             "ended": "error",
+            "stop": "error",
             "error": f"{type(exc).__name__}: {exc}"[:300],
         }
 
@@ -285,11 +291,12 @@ def run_specs(
 # ---------------------------------------------------------------------------- tables
 
 
-def _endings(results: list[dict]) -> dict[str, int]:
-    """Counts per ENDINGS value (results from before the field: "unknown")."""
-    counts = dict.fromkeys(ENDINGS, 0)
+def _counts(results: list[dict], key: str, names: tuple[str, ...]) -> dict[str, int]:
+    """Counts per value of ``key`` ("ended": ENDINGS, "stop": STOPS); results from before
+    the field count as "unknown"."""
+    counts = dict.fromkeys(names, 0)
     for r in results:
-        e = r.get("ended", "error" if r.get("error") else "unknown")
+        e = r.get(key, "error" if r.get("error") else "unknown")
         counts[e] = counts.get(e, 0) + 1
     return counts
 
@@ -303,7 +310,8 @@ def _cell(results: list[dict]) -> dict:
         "rate": s / n if n else 0.0,
         "ci95": wilson(s, n),
         "errors": sum(bool(r.get("error")) for r in results),
-        "ended": _endings(results),
+        "ended": _counts(results, "ended", ENDINGS),
+        "stopped": _counts(results, "stop", STOPS),
     }
 
 
@@ -415,9 +423,11 @@ def markdown_table3(t3: dict) -> str:
     return "\n".join(lines)
 
 
-def markdown_endings(t2: dict) -> str:
-    """How the episodes of each setting ended, pooled over scenes (counts; train / test)."""
-    used = [e for e in ENDINGS if any(t2[st][sp]["avg"]["ended"][e] for st in t2 for sp in t2[st])]
+def markdown_endings(t2: dict, key: str = "ended") -> str:
+    """How the episodes of each setting ended (``key`` "ended") or why their loop stopped
+    pushing ("stopped"), pooled over scenes (counts; train / test)."""
+    names = ENDINGS if key == "ended" else STOPS
+    used = [e for e in names if any(t2[st][sp]["avg"][key].get(e, 0) for st in t2 for sp in t2[st])]
     lines = [
         "| Setting | " + " | ".join(used) + " |",
         "|---|" + "---|" * len(used),
@@ -428,7 +438,7 @@ def markdown_endings(t2: dict) -> str:
         cells = []
         for e in used:
             parts = [
-                str(t2[setting][sp]["avg"]["ended"][e])
+                str(t2[setting][sp]["avg"][key].get(e, 0))
                 for sp in ("train", "test")
                 if sp in t2[setting]
             ]
@@ -512,6 +522,7 @@ def evaluate(
         "table2": t2,
         "markdown2": markdown_table2(t2, scenes),
         "markdown_endings": markdown_endings(t2),
+        "markdown_stops": markdown_endings(t2, "stopped"),
     }
     if t3_specs:
         t3 = table3(t3_specs, results[len(specs) :])

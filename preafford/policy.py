@@ -238,6 +238,14 @@ class ScoredGrasp:
         return Grasp(self.contact, self.euler)
 
 
+#: Why a plan grasps (``Plan.reason``) or why a closed loop stopped pushing (``Run.stop``):
+#: c2_hat reached theta_g; the setting proposed no push (W/o pre-grasping); the best push
+#: was expected to gain less than min_push_gain; every push was screened hazardous; the
+#: step limit (max_steps; 1 without the closed loop) was reached; a pre-grasp action ended
+#: the episode unsafely. A plan that pushes has the reason "pregrasp".
+STOP_REASONS = ("graspable", "no_push", "no_gain", "all_unsafe", "limit", "unsafe")
+
+
 @dataclass
 class Plan:
     """What the policy would do with one observation."""
@@ -254,6 +262,8 @@ class Plan:
     grasp_proposals: list[ScoredGrasp] = field(default_factory=list)
     #: The pivot module's proposals, best first (empty unless PolicyConfig.pivot is on).
     pivot_proposals: list[ScoredPivot] = field(default_factory=list)
+    #: "pregrasp", or why the plan grasps (one of STOP_REASONS).
+    reason: str = ""
 
     @property
     def needs_pregrasp(self) -> bool:
@@ -283,6 +293,8 @@ class Run:
     steps: list[RunStep]
     final: GraspOutcome | None
     pregrasped: bool  # at least one pre-grasp action was made
+    #: Why the loop stopped pushing (one of STOP_REASONS).
+    stop: str = ""
 
     @property
     def success(self) -> bool:
@@ -597,6 +609,14 @@ class PreAffordPolicy:
         if pivots and (gain is None or pivots[0].score >= gain):
             if not push_now or pivots[0].score > pushes[0].score:
                 push_now, action = True, pivots[0].action
+        if push_now:
+            reason = "pregrasp"
+        elif c2_hat >= self.config.theta_g:
+            reason = "graspable"
+        elif not pushes:
+            reason = "no_push"
+        else:
+            reason = "all_unsafe" if pushes[0].hazard else "no_gain"
         return Plan(
             "pregrasp" if push_now else "grasp",
             c2_hat,
@@ -607,6 +627,7 @@ class PreAffordPolicy:
             pushes,
             grasps,
             pivots,
+            reason,
         )
 
     def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
@@ -658,7 +679,8 @@ class PreAffordPolicy:
                 steps.append(step)
                 if on_step:
                     on_step(step)
-                return Run(steps, outcome, pushed > 0)
+                stop = plan.reason if plan.verdict == "grasp" else "limit"
+                return Run(steps, outcome, pushed > 0, stop)
             action = plan.action
             act = pivot if isinstance(action, Pivot) else push
             state_after, outcome = act(scene, obj, state, action)
@@ -668,7 +690,7 @@ class PreAffordPolicy:
             if on_step:
                 on_step(step)
             if not outcome.safe:  # fell off, hit the scene, blew up: the episode fails
-                return Run(steps, None, True)
+                return Run(steps, None, True, "unsafe")
             state = state_after
 
     # ------------------------------------------------------------------ baselines
@@ -715,8 +737,17 @@ class NoPregraspPolicy(PreAffordPolicy):
     def plan(self, obs: Observation) -> Plan:
         grasps = self.grasp_proposals(obs)
         c2_hat = float(np.mean([g.score for g in grasps]))
+        reason = "graspable" if c2_hat >= self.config.theta_g else "no_push"
         return Plan(
-            "grasp", c2_hat, self.config.theta_g, grasps[0].action, self.name, grasps[0], [], grasps
+            "grasp",
+            c2_hat,
+            self.config.theta_g,
+            grasps[0].action,
+            self.name,
+            grasps[0],
+            [],
+            grasps,
+            reason=reason,
         )
 
 

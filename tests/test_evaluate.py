@@ -5,7 +5,7 @@ import json
 import pytest
 from conftest import TINY_BACKBONE
 
-from preafford.evaluate import ENDINGS, SETTING_LABELS, best_theta, evaluate, wilson
+from preafford.evaluate import ENDINGS, SETTING_LABELS, STOPS, best_theta, evaluate, wilson
 from preafford.learning.networks import Module, ModuleConfig
 from preafford.policy import PolicyConfig, PreAffordPolicy
 
@@ -81,6 +81,9 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
                 assert sum(ended.values()) == cell["trials"]
                 assert ended["success"] == cell["success"]
                 assert ended["error"] == 0
+                # ... and its loop stopped pushing for one reason.
+                assert set(cell["stopped"]) == set(STOPS)
+                assert sum(cell["stopped"].values()) == cell["trials"]
     t3 = json.loads((out / "table3.json").read_text())
     for split in ("train", "test"):
         for g in ("G", "U"):
@@ -103,7 +106,16 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
         assert r["success"] == (r["ended"] == "success")
         if '"setting": "no_pregrasp"' in r["key"]:
             assert r["ended"] == "success" or r["ended"].startswith("grasp_")
+            assert r["stop"] in ("graspable", "no_push")
+        # An unsafe push is the loop's last step; a graspable stop means c2_hat reached
+        # theta_g on the last observation; the step limit (1 here) means one push was made.
+        assert (r["stop"] == "unsafe") == r["ended"].startswith(PUSH_ENDING_PREFIXES)
+        if r["stop"] == "graspable":
+            assert r["c2"][-1] >= json.loads(r["key"])["theta_g"] - 1e-4
+        if r["stop"] == "limit":
+            assert r["pushes"] + r["pivots"] == 1
     assert "| Ours |" in report["markdown_endings"]
+    assert "| Ours |" in report["markdown_stops"]
     assert "| Ours |" in report["markdown2"]
     # Resuming runs nothing new and gives the same tables.
     n = len(lines)

@@ -21,7 +21,7 @@ from preafford.learning.train import (
     train_grasp,
     train_pregrasp,
 )
-from preafford.policy import PIVOT_SETTING, SETTINGS, PreAffordPolicy
+from preafford.policy import PIVOT_SETTING, SETTINGS, STOP_REASONS, PreAffordPolicy
 
 TINY = TINY_BACKBONE
 DATA = dict(n_points=256, shard_size=8, shapes_per_category=5, scene_variants=3)
@@ -415,6 +415,8 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
             assert pushes == 0
         if name == "open_loop":
             assert pushes <= 1
+        assert run.stop in STOP_REASONS, name
+        assert (run.stop == "unsafe") == (run.final is None)
         for before, after in zip(run.steps, run.steps[1:], strict=False):
             if isinstance(before.action, Push):  # the next plan's c2_hat
                 assert after.c2_before == before.c2_after
@@ -431,6 +433,7 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
             assert pushes == 3 or run.final is None, name
         else:
             assert pushes == 1, name
+        assert run.stop == ("limit" if run.final is not None else "unsafe"), name
     with pytest.raises(ValueError, match="unknown setting 'centre'"):
         policy.baseline("centre")
     with pytest.raises(FileNotFoundError, match="no policy directory"):
@@ -441,6 +444,8 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     best = never.plan(obs).push_proposals[0].score
     veto = never.with_config(min_push_gain=best + 1e-3).plan(obs)
     assert veto.verdict == "grasp" and isinstance(veto.action, Grasp)
+    assert veto.reason == "no_gain" and never.plan(obs).reason == "pregrasp"
+    assert loaded.with_config(theta_g=0.0).plan(obs).reason == "graspable"
     assert veto.push_proposals[0].score == best
     assert never.with_config(min_push_gain=best - 1e-3).plan(obs).verdict == "pregrasp"
     # The random-direction baseline has no C1 score to veto with.
@@ -471,6 +476,7 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     monkeypatch.setattr(policy_module, "push_hazard", lambda *a, **k: "falls")
     blocked = never.plan(obs)
     assert blocked.verdict == "grasp" and blocked.action == blocked.best_grasp.action
+    assert blocked.reason == "all_unsafe"
     assert blocked.push_proposals and all(p.hazard == "falls" for p in blocked.push_proposals)
 
 
