@@ -123,6 +123,11 @@ class PolicyConfig:
     #: is passed over for the next; with no clear push left the object is grasped.
     #: Applies to every setting (the baselines' pushes too).
     push_screen: bool = True
+    #: When the screen passes none of the pushes at the top n1 points, look this many
+    #: points further down A1's ranking (m1 proposals each, screened in C1 order) before
+    #: grasping (not in the paper; 0: grasp at once). Only the settings whose contact
+    #: comes from A1 widen; the centre-point and random-direction baselines keep theirs.
+    wider_points: int = 0
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -141,6 +146,8 @@ class PolicyConfig:
                 raise ValueError(f"PolicyConfig.{name} must be >= 1")
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
+        if self.wider_points < 0:
+            raise ValueError("PolicyConfig.wider_points must be >= 0 (0: no wider search)")
         if self.min_push_gain is not None and not math.isfinite(self.min_push_gain):
             raise ValueError(
                 f"PolicyConfig.min_push_gain must be a finite number or None, "
@@ -597,6 +604,11 @@ class PreAffordPolicy:
         pushes = [] if c2_hat >= self.config.theta_g else self.choose_pushes(obs, maps)
         if pushes and self.config.push_screen:
             pushes = self.screen_pushes(obs, pushes)
+            if pushes[0].hazard:
+                wider = self.wider_pushes(obs, maps)
+                wider = self.screen_pushes(obs, wider) if wider else []
+                # A clear push found further down leads; the hazardous ones follow.
+                pushes = [*wider, *pushes] if wider and not wider[0].hazard else pushes + wider
         gain = self.config.min_push_gain
         # Pushes without a C1 score (the random-direction baseline) are never vetoed.
         vetoed = gain is not None and bool(pushes) and pushes[0].score < gain
@@ -646,6 +658,16 @@ class PreAffordPolicy:
         """Top n1 points by A1, m1 proposals each, best by C1 first."""
         top = self._top_object_points(maps.pregrasp, obs, self.config.pregrasp_points)
         return self.push_proposals_at(obs, top)
+
+    def wider_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
+        """The next ``wider_points`` points by A1 after the top n1, m1 proposals each,
+        best by C1 first (see PolicyConfig.wider_points)."""
+        n1, more = self.config.pregrasp_points, self.config.wider_points
+        if not more:
+            return []
+        return self.push_proposals_at(
+            obs, self._top_object_points(maps.pregrasp, obs, n1 + more)[n1:]
+        )
 
     # ------------------------------------------------------------------ closed loop
     closed_loop = True
@@ -773,6 +795,9 @@ class RandomDirectionPolicy(PreAffordPolicy):
         disp = (length * math.cos(ang), length * math.sin(ang))
         return [ScoredPush(best.point_index, best.contact, disp, float("nan"))]
 
+    def wider_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
+        return []  # one random push per observation, as the paper's baseline
+
 
 class CenterPointPolicy(PreAffordPolicy):
     """(iii) Centre-point push: displacement from P1/C1 at the object point nearest to the
@@ -787,3 +812,6 @@ class CenterPointPolicy(PreAffordPolicy):
         centre = obs.points[idx].mean(0)
         nearest = int(idx[np.argmin(np.linalg.norm(obs.points[idx] - centre, axis=1))])
         return self.push_proposals_at(obs, [nearest])
+
+    def wider_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
+        return []  # the contact is the centre, by definition

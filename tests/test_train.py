@@ -478,6 +478,29 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     assert blocked.verdict == "grasp" and blocked.action == blocked.best_grasp.action
     assert blocked.reason == "all_unsafe"
     assert blocked.push_proposals and all(p.hazard == "falls" for p in blocked.push_proposals)
+    # wider_points: the top n1 points' pushes all hazardous, the next points by A1 are
+    # tried before grasping; the centre-point baseline keeps its one contact point.
+    maps = never.affordance_maps(obs)
+    n1 = never.config.pregrasp_points
+    ranked = never._top_object_points(maps.pregrasp, obs, n1 + 3)
+    top = {tuple(map(float, obs.points[i])) for i in ranked[:n1]}
+    monkeypatch.setattr(
+        policy_module, "push_hazard", lambda pts, obj, c, d: "falls" if tuple(c) in top else ""
+    )
+    assert never.plan(obs).reason == "all_unsafe"  # wider_points 0: grasp at once
+    wide = never.with_config(wider_points=3).plan(obs)
+    assert wide.verdict == "pregrasp" and wide.reason == "pregrasp"
+    assert wide.push_proposals[0].point_index in ranked[n1:]
+    assert wide.action == wide.push_proposals[0].action
+    assert {p.point_index for p in wide.push_proposals} == set(ranked)
+    monkeypatch.setattr(policy_module, "push_hazard", lambda *a, **k: "falls")
+    assert never.with_config(wider_points=3).plan(obs).reason == "all_unsafe"
+    centre = never.with_config(wider_points=3).baseline("center_point_loop").plan(obs)
+    assert (
+        centre.reason == "all_unsafe" and len({p.point_index for p in centre.push_proposals}) == 1
+    )
+    with pytest.raises(ValueError, match="wider_points must be >= 0"):
+        PolicyConfig(wider_points=-1)
 
 
 def test_examples_with_different_action_counts_batch_with_a_mask():
