@@ -39,7 +39,6 @@ from preafford.policy import AffordanceMaps, PreAffordPolicy, RunStep, ScoredGra
 from preafford.record import RecordingError, Session, SessionRecorder
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, place, push
 from preafford.sim.camera import Observation
-from preafford.sim.screen import push_hazard
 from preafford.sim.state import finite_vector
 
 __all__ = [
@@ -489,9 +488,7 @@ class Controller:
         proposals = tuple(self.policy.push_proposals_at(frame.obs, index))
         if self.policy.config.push_screen:  # mark them all; the best clear one is adopted
             for p in proposals:
-                p.hazard = push_hazard(
-                    frame.obs.points, frame.obs.is_object, p.contact, p.displacement
-                )
+                p.hazard = self.policy.push_hazard(frame.obs, p.contact, p.displacement)
         point = tuple(float(v) for v in frame.obs.points[index])
         self._selection = Selection(index, point, proposals)  # type: ignore[arg-type]
         first = next((p for p in proposals if not p.hazard), proposals[0] if proposals else None)
@@ -826,9 +823,7 @@ class Controller:
             browse = BrowseInfo(self._session.path, labels, self._browse_position)
         hazard = None
         if self._selection is not None and self._push_vector is not None and top.obs is not None:
-            hazard = push_hazard(
-                top.obs.points, top.obs.is_object, self._selection.point, self._push_vector
-            )
+            hazard = self.policy.push_hazard(top.obs, self._selection.point, self._push_vector)
         return WorldView(
             version=self._version,
             world_id=self._world_id,

@@ -58,7 +58,7 @@ from preafford.sim.sampling import (
     PUSH_LENGTH_STD,
     observed_pivot_point,
 )
-from preafford.sim.screen import grasp_hits, push_hazard
+from preafford.sim.screen import SUPPORT_MARGIN, grasp_hits, push_hazard
 
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
@@ -128,6 +128,10 @@ class PolicyConfig:
     #: grasping (not in the paper; 0: grasp at once). Only the settings whose contact
     #: comes from A1 widen; the centre-point and random-direction baselines keep theirs.
     wider_points: int = 0
+    #: The screen's fall margin (m): a push "falls" when the object's carried centroid
+    #: lands less than this inside the support seen around it
+    #: (preafford.sim.screen.SUPPORT_MARGIN, where its calibration is written down).
+    fall_margin: float = SUPPORT_MARGIN
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -146,6 +150,11 @@ class PolicyConfig:
                 raise ValueError(f"PolicyConfig.{name} must be >= 1")
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
+        if not (math.isfinite(self.fall_margin) and -0.1 <= self.fall_margin <= 0.2):
+            raise ValueError(
+                f"PolicyConfig.fall_margin must be a distance in metres in [-0.1, 0.2], "
+                f"got {self.fall_margin}"
+            )
         if self.wider_points < 0:
             raise ValueError("PolicyConfig.wider_points must be >= 0 (0: no wider search)")
         if self.min_push_gain is not None and not math.isfinite(self.min_push_gain):
@@ -642,13 +651,24 @@ class PreAffordPolicy:
             reason,
         )
 
+    def push_hazard(self, obs: Observation, contact, displacement) -> str:
+        """The screen's verdict on one push (one of preafford.sim.screen.HAZARDS, or "")
+        at this policy's fall margin."""
+        return push_hazard(
+            obs.points,
+            obs.is_object,
+            contact,
+            displacement,
+            support_margin=self.config.fall_margin,
+        )
+
     def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
         """Screen ``pushes`` (best first) in order until one is clear; return them with
         that one first and the hazardous ones it passed over last (``hazard`` set on
         every screened push)."""
         hazardous = []
         for j, p in enumerate(pushes):
-            p.hazard = push_hazard(obs.points, obs.is_object, p.contact, p.displacement)
+            p.hazard = self.push_hazard(obs, p.contact, p.displacement)
             if not p.hazard:
                 return [*pushes[j:], *hazardous]
             hazardous.append(p)

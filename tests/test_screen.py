@@ -64,6 +64,28 @@ def test_overhanging_push_to_the_brink_is_not_called_a_fall(edge):
     assert out.safe
 
 
+def test_the_fall_margin_moves_the_verdict_on_the_same_push(edge):
+    """The brink push above leaves the centre ~0.2 of the slab inside the edge: clear at
+    the default margin, a fall for a margin wider than that, and clear again at a
+    negative one; PolicyConfig refuses a margin that is not a plausible distance."""
+    from preafford.policy import PolicyConfig
+
+    obj = slab(2)
+    x_edge = edge.feature("edge").entry[0]
+    state = resting(obj, x=x_edge - obj.extents[0] / 2 - 0.03)
+    action = _rear_push(edge, obj, state, (1, 0), 0.03 + 0.3 * obj.extents[0])
+    obs = observe(edge, obj, state, 0)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    inside = 0.2 * obj.extents[0]
+    assert push_hazard(*args) == ""
+    assert push_hazard(*args, support_margin=inside + 0.03) == "falls"
+    assert push_hazard(*args, support_margin=-0.05) == ""
+    with pytest.raises(ValueError, match="fall_margin must be a distance in metres"):
+        PolicyConfig(fall_margin=float("nan"))
+    with pytest.raises(ValueError, match="fall_margin must be a distance in metres"):
+        PolicyConfig(fall_margin=5.0)
+
+
 @pytest.fixture(scope="module")
 def wall():
     return make_scene("wall", seed=0, yaw=0.0)

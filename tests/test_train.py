@@ -485,7 +485,7 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     ranked = never._top_object_points(maps.pregrasp, obs, n1 + 3)
     top = {tuple(map(float, obs.points[i])) for i in ranked[:n1]}
     monkeypatch.setattr(
-        policy_module, "push_hazard", lambda pts, obj, c, d: "falls" if tuple(c) in top else ""
+        policy_module, "push_hazard", lambda pts, obj, c, d, **k: "falls" if tuple(c) in top else ""
     )
     assert never.plan(obs).reason == "all_unsafe"  # wider_points 0: grasp at once
     wide = never.with_config(wider_points=3).plan(obs)

@@ -127,8 +127,11 @@ def push_hazard(
     contact,
     displacement,
     cfg: SimConfig = DEFAULT_SIM,
+    support_margin: float = SUPPORT_MARGIN,
 ) -> str:
-    """The first hazard (one of HAZARDS) the observation shows for this push, or ""."""
+    """The first hazard (one of HAZARDS) the observation shows for this push, or "";
+    ``support_margin`` (m) is how far inside the seen support the carried centroid must
+    land (see SUPPORT_MARGIN)."""
     pts = np.asarray(points, np.float64)
     mask = np.asarray(is_object, bool)
     obj, scene = pts[mask], pts[~mask]
@@ -162,7 +165,7 @@ def push_hazard(
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
     bottom = float(obj[:, 2].min())
-    if len(scene) and beyond_support(scene, bottom, centre, target) > -SUPPORT_MARGIN:
+    if len(scene) and beyond_support(scene, bottom, centre, target) > -support_margin:
         return "falls"
     return ""
 
