@@ -58,7 +58,7 @@ from preafford.sim.sampling import (
     PUSH_LENGTH_STD,
     observed_pivot_point,
 )
-from preafford.sim.screen import SUPPORT_MARGIN, grasp_hits, push_hazard
+from preafford.sim.screen import SUPPORT_MARGIN, grasp_hits, pivot_hazard, push_hazard
 
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
@@ -73,6 +73,8 @@ LOOP_BASELINES = ("random_direction", "center_point")
 #: a pivot module (PolicyConfig.pivot on).
 PIVOT_SETTING = "preafford_pivot"
 SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES), PIVOT_SETTING)
+#: When the pivot is considered (PolicyConfig.pivot_rule).
+PIVOT_RULES = ("compete", "fallback")
 #: The pivot module's directory in a policy directory (optional).
 PIVOT_DIR = "pivot"
 
@@ -117,6 +119,10 @@ class PolicyConfig:
     #: critics' predicted rise of c2_hat (C1 and C3 learn the same reward, eq. 8). False:
     #: the paper's push alone.
     pivot: bool = False
+    #: When the pivot is on, when it is considered: "compete" (at every step, against
+    #: the best clear push by C3 against C1) or "fallback" (only when the screen passed
+    #: none of the pushes: the critics are then never compared).
+    pivot_rule: str = "compete"
     #: Screen pushes on the observation before executing them (preafford.sim.screen, not
     #: in the paper): in C1 order, the first push whose start pose or sliding path hits
     #: observed points, or which would carry the object past the support seen around it,
@@ -154,6 +160,10 @@ class PolicyConfig:
             raise ValueError(
                 f"PolicyConfig.fall_margin must be a distance in metres in [-0.1, 0.2], "
                 f"got {self.fall_margin}"
+            )
+        if self.pivot_rule not in PIVOT_RULES:
+            raise ValueError(
+                f"PolicyConfig.pivot_rule must be one of {PIVOT_RULES}, got {self.pivot_rule!r}"
             )
         if self.wider_points < 0:
             raise ValueError("PolicyConfig.wider_points must be >= 0 (0: no wider search)")
@@ -236,6 +246,9 @@ class ScoredPivot:
     contact: tuple[float, float, float]
     direction: tuple[float, float]
     score: float  # C3
+    #: What the observation shows would make the pivot's approach unsafe (see
+    #: preafford.sim.screen.pivot_hazard), "" when screened and clear, None when not.
+    hazard: str | None = None
 
     @property
     def action(self) -> Pivot:
@@ -625,9 +638,17 @@ class PreAffordPolicy:
         vetoed = vetoed or (bool(pushes) and bool(pushes[0].hazard))
         push_now = bool(pushes) and not vetoed
         action = pushes[0].action if push_now else grasps[0].action
-        pivots = [] if c2_hat >= self.config.theta_g else self.choose_pivots(obs, maps)
-        # The pivot wins when C3 predicts a larger rise of c2_hat than C1 for the push.
-        if pivots and (gain is None or pivots[0].score >= gain):
+        no_clear_push = bool(pushes) and bool(pushes[0].hazard)
+        consider = c2_hat < self.config.theta_g and (
+            self.config.pivot_rule == "compete" or no_clear_push
+        )
+        pivots = self.choose_pivots(obs, maps) if consider else []
+        if pivots and self.config.push_screen:
+            pivots = self.screen_pivots(obs, pivots)
+        clear = bool(pivots) and not pivots[0].hazard
+        # "compete": the pivot wins when C3 predicts a larger rise of c2_hat than C1 for
+        # the push; "fallback": it is only considered when no push is clear.
+        if clear and (gain is None or pivots[0].score >= gain):
             if not push_now or pivots[0].score > pushes[0].score:
                 push_now, action = True, pivots[0].action
         if push_now:
@@ -661,6 +682,17 @@ class PreAffordPolicy:
             displacement,
             support_margin=self.config.fall_margin,
         )
+
+    def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:
+        """Screen ``pivots`` (best first) like :meth:`screen_pushes`: the first clear one
+        leads, the hazardous ones it passed over go last."""
+        hazardous = []
+        for j, p in enumerate(pivots):
+            p.hazard = pivot_hazard(obs.points, obs.is_object, p.contact, p.direction)
+            if not p.hazard:
+                return [*pivots[j:], *hazardous]
+            hazardous.append(p)
+        return hazardous
 
     def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
         """Screen ``pushes`` (best first) in order until one is clear; return them with

@@ -190,3 +190,29 @@ def test_an_observed_pivot_point_is_lowered_onto_the_end_face_line():
         observed_pivot_point(pts, is_obj, 3)
     with pytest.raises(ValueError, match="height_fraction must be in"):
         observed_pivot_point(pts, is_obj, 0, height_fraction=1.0)
+
+
+def test_pivot_screen_passes_the_scripted_pivot_and_catches_one_starting_in_the_wall(
+    wall_trials,
+):
+    """The scripted pivot (behind the slab, towards the wall) shows no approach hazard in
+    the observation; the reverse pivot would lower the gripper between slab and wall,
+    which the screen calls a start collision and the simulator then flags."""
+    from preafford.sim import observe
+    from preafford.sim.screen import pivot_hazard
+
+    caught = 0
+    for seed, (scene, obj, state, _, _) in enumerate(wall_trials[:3]):
+        obs = observe(scene, obj, state, seed)
+        toward = np.asarray(scene.feature("wall").approach, float)
+        good = scripted_pivot(scene, obj, state)
+        assert pivot_hazard(obs.points, obs.is_object, good.contact, good.direction) == ""
+        away = tuple(-toward)
+        bad = Pivot(pivot_contact(obj, state, away), away)
+        hazard = pivot_hazard(obs.points, obs.is_object, bad.contact, bad.direction)
+        assert hazard in ("start_collides", "path_collides")
+        _, out = pivot(scene, obj, state, bad)
+        caught += out.flags.start_in_collision or out.flags.gripper_collision
+    assert caught == 3
+    with pytest.raises(ValueError, match="finite, non-zero direction"):
+        pivot_hazard(obs.points, obs.is_object, good.contact, (0.0, 0.0))

@@ -869,6 +869,26 @@ def test_a_policy_with_a_pivot_module_pivots_when_c3_predicts_more_than_c1(
     monkeypatch.setattr(piv, "critic", lambda f, p, a: torch.full(a.shape[:-1], -10.0))
     on._cache = None
     assert isinstance(on.plan(obs).action, Push)
+    # "fallback": the pivot (C3 high again) is only considered when no push is clear.
+    import preafford.policy as policy_module
+
+    monkeypatch.setattr(piv, "critic", lambda f, p, a: torch.full(a.shape[:-1], 10.0))
+    fallback = on.with_config(pivot_rule="fallback")
+    plan = fallback.plan(obs)
+    assert isinstance(plan.action, Push) and plan.pivot_proposals == []
+    screened = fallback.with_config(push_screen=True)
+    monkeypatch.setattr(policy_module, "push_hazard", lambda *a, **k: "falls")
+    monkeypatch.setattr(policy_module, "pivot_hazard", lambda *a, **k: "")
+    plan = screened.plan(obs)
+    assert isinstance(plan.action, Pivot) and plan.reason == "pregrasp"
+    assert plan.pivot_proposals[0].hazard == ""
+    # Pivots are screened too: with none clear the object is grasped.
+    monkeypatch.setattr(policy_module, "pivot_hazard", lambda *a, **k: "start_collides")
+    plan = screened.plan(obs)
+    assert plan.verdict == "grasp" and plan.reason == "all_unsafe"
+    assert all(p.hazard == "start_collides" for p in plan.pivot_proposals)
+    with pytest.raises(ValueError, match="pivot_rule must be one of"):
+        PolicyConfig(pivot_rule="sometimes")
     # Saved and loaded with the policy directory.
     policy.save(tmp_path / "pol")
     back = PreAffordPolicy.load(tmp_path / "pol")

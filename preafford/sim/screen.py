@@ -121,6 +121,67 @@ def beyond_support(
     return float(np.max(hull.equations[:, :2] @ target + hull.equations[:, 2]))
 
 
+def _approach_hazard(
+    obj: np.ndarray,
+    scene: np.ndarray,
+    origin: np.ndarray,
+    u: np.ndarray,
+    approach: float,
+    slide: float,
+    cfg: SimConfig,
+) -> str:
+    """ "start_collides", "path_collides" or "" for the closed, fingers-down gripper
+    lowered ``approach`` onto ``origin`` and slid ``slide`` along ``u`` (a push's and a
+    pivot's approach): object points are checked without clearance (the fingers start
+    only a start gap behind the object), scene points, read as a height field, with it."""
+    rot = fingers_down(u).as_matrix()[None]
+    org = origin[None]
+    solid = solid_below(near_path(scene, origin, u, slide), origin[2] - cfg.gripper.tip_z)
+    if (
+        swept_hits(cfg.gripper, obj, rot, org, approach, opening=0.0)[0]
+        or swept_hits(cfg.gripper, solid, rot, org, approach, opening=0.0, clearance=CLEARANCE)[0]
+    ):
+        return "start_collides"
+    slid = swept_hits(
+        cfg.gripper, solid, rot, org, 0.0, opening=0.0, slide=slide, clearance=CLEARANCE
+    )
+    return "path_collides" if slid[0] else ""
+
+
+def pivot_hazard(
+    points: np.ndarray,
+    is_object: np.ndarray,
+    contact,
+    direction,
+    cfg: SimConfig = DEFAULT_SIM,
+) -> str:
+    """The first approach hazard ("start_collides", "path_collides") the observation shows
+    for a wall pivot (preafford.sim.primitives.pivot: lowered behind the object on the
+    line through ``contact`` along ``direction``, fingertips at the contact's height
+    clamped into the object's observed height, then moved until they touch), or "".
+    The lift itself is not screened: it turns the object up against what is ahead."""
+    pts = np.asarray(points, np.float64)
+    mask = np.asarray(is_object, bool)
+    obj, scene = pts[mask], pts[~mask]
+    d = np.asarray(direction, np.float64)[:2]
+    norm = float(np.linalg.norm(d))
+    if len(obj) == 0 or not math.isfinite(norm) or norm <= 0.0:
+        raise ValueError("pivot_hazard needs object points and a finite, non-zero direction")
+    u2 = d / norm
+    u = np.array([u2[0], u2[1], 0.0])
+    c = np.asarray(contact, np.float64)
+    vc = cfg.pivot
+    low_z, high_z = float(obj[:, 2].min()), float(obj[:, 2].max())
+    tip_h = float(
+        np.clip(c[2], low_z + vc.min_tip_height, max(high_z - vc.min_face_overlap, low_z))
+    )
+    gap = max(0.0, float(np.max((c[:2] - obj[:, :2]) @ u2))) + vc.start_gap
+    origin = np.array(
+        [*(c[:2] - u2 * (gap + cfg.gripper.finger_width / 2)), tip_h + cfg.gripper.tip_z]
+    )
+    return _approach_hazard(obj, scene, origin, u, vc.approach_height, vc.start_gap, cfg)
+
+
 def push_hazard(
     points: np.ndarray,
     is_object: np.ndarray,
@@ -145,23 +206,9 @@ def push_hazard(
     # face is then ``gap`` behind the object.
     origin, back = push_start(obj, c, u, cfg)
     gap = back - cfg.gripper.finger_width / 2
-    rot = fingers_down(u).as_matrix()[None]
-    org = origin[None]
-    approach = cfg.push.approach_height
-    slide = gap + length
-    solid = solid_below(near_path(scene, origin, u, slide), origin[2] - cfg.gripper.tip_z)
-    # Scene points are checked with a clearance (they are sparse); object points without
-    # (the fingers start only start_gap behind the object).
-    if (
-        swept_hits(cfg.gripper, obj, rot, org, approach, opening=0.0)[0]
-        or swept_hits(cfg.gripper, solid, rot, org, approach, opening=0.0, clearance=CLEARANCE)[0]
-    ):
-        return "start_collides"
-    slid = swept_hits(
-        cfg.gripper, solid, rot, org, 0.0, opening=0.0, slide=slide, clearance=CLEARANCE
-    )
-    if slid[0]:
-        return "path_collides"
+    hazard = _approach_hazard(obj, scene, origin, u, cfg.push.approach_height, gap + length, cfg)
+    if hazard:
+        return hazard
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
     bottom = float(obj[:, 2].min())
