@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from preafford.config import PhysicsConfig, SimConfig
+from preafford.config import DEFAULT_SIM, PhysicsConfig, SimConfig
 from preafford.geometry import make_scene
 from preafford.geometry.objects import object_from_parts
 from preafford.sim import Grasp, ObjectState, Push, grasp, place, push
@@ -84,6 +84,22 @@ def test_push_off_the_edge_is_flagged(edge_scene, tablet):
     _, out = push(edge_scene, tablet, state, Push(rear, (0.48, 0.0)))
     assert out.flags.fell_off
     assert not out.safe
+
+
+def test_an_object_flung_beside_the_scene_is_flagged_as_fallen(edge_scene, tablet):
+    """An object still in flight when settling ends, above every support but beside the
+    scene (measured once after a learned pivot: 7 m away at 1.7 m height, which then
+    failed the next observation), counts as fallen off; one resting on the table not."""
+    from preafford.sim.primitives import _fell_off
+    from preafford.sim.world import World, off_scene
+
+    state = resting(tablet)
+    margin = DEFAULT_SIM.fell_off_margin
+    assert not off_scene(edge_scene, state.position, margin)
+    assert off_scene(edge_scene, (7.4, 1.4, 1.7), margin)
+    assert not _fell_off(World(edge_scene, tablet, state), edge_scene, DEFAULT_SIM)
+    flung = replace(state, position=(7.4, 1.4, 1.7))
+    assert _fell_off(World(edge_scene, tablet, flung), edge_scene, DEFAULT_SIM)
 
 
 def test_gripper_hitting_the_ramp_is_flagged():

@@ -43,7 +43,7 @@ from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.geometry.objects import ObjectSpec
 from preafford.geometry.scenes import SceneSpec
 from preafford.sim.state import Grasp, ObjectState, Pivot, Push
-from preafford.sim.world import World, support_floor_z
+from preafford.sim.world import World, off_scene, support_floor_z
 
 #: Largest tilt (rad) of a dropped object (the paper's "small tilt").
 PLACE_MAX_TILT = math.radians(5.0)
@@ -383,8 +383,14 @@ def _check_state(world: World, state: ObjectState) -> None:
 
 
 def _fell_off(world: World, scene: SceneSpec, cfg: SimConfig) -> bool:
+    """Below the lowest support, touching the floor, or (flung, still in flight when the
+    settling ended) beside the scene altogether."""
     low = world.object_lowest_z()
-    return low < support_floor_z(scene) - cfg.fell_off_margin or world.contacts().object_floor > 0
+    return (
+        low < support_floor_z(scene) - cfg.fell_off_margin
+        or world.contacts().object_floor > 0
+        or off_scene(scene, world.object_entity.pose.p, cfg.fell_off_margin)
+    )
 
 
 def _conclude(

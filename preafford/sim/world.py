@@ -63,6 +63,16 @@ def support_floor_z(scene: SceneSpec) -> float:
     return min(tops)
 
 
+def off_scene(scene: SceneSpec, position, margin: float) -> bool:
+    """Whether ``position``'s xy lies outside the rectangle around every box but the floor
+    (grown by ``margin``, m): an object there is in flight or on the floor, never on the
+    table, a wall, a ramp or in a slot."""
+    corners = np.concatenate([b.corners() for b in scene.boxes if b.role != "floor"])
+    lo, hi = corners[:, :2].min(axis=0) - margin, corners[:, :2].max(axis=0) + margin
+    xy = np.asarray(position, dtype=float)[:2]
+    return bool(np.any(xy < lo) or np.any(xy > hi))
+
+
 @dataclass
 class ContactSummary:
     """Largest contact forces (N) between body classes over the queried step."""
