@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -73,6 +75,9 @@ LOOP_BASELINES = ("random_direction", "center_point")
 #: a pivot module (PolicyConfig.pivot on).
 PIVOT_SETTING = "preafford_pivot"
 SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES), PIVOT_SETTING)
+#: Accepted fall margins (m): negative lets the carried centroid land that far outside
+#: the seen support; beyond these the screen would pass every push or none.
+FALL_MARGIN_RANGE = (-0.1, 0.2)
 #: When the pivot is considered (PolicyConfig.pivot_rule).
 PIVOT_RULES = ("compete", "fallback")
 #: The pivot module's directory in a policy directory (optional).
@@ -156,9 +161,10 @@ class PolicyConfig:
                 raise ValueError(f"PolicyConfig.{name} must be >= 1")
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
-        if not (math.isfinite(self.fall_margin) and -0.1 <= self.fall_margin <= 0.2):
+        lo, hi = FALL_MARGIN_RANGE
+        if not (math.isfinite(self.fall_margin) and lo <= self.fall_margin <= hi):
             raise ValueError(
-                f"PolicyConfig.fall_margin must be a distance in metres in [-0.1, 0.2], "
+                f"PolicyConfig.fall_margin must be a distance in metres in [{lo}, {hi}], "
                 f"got {self.fall_margin}"
             )
         if self.pivot_rule not in PIVOT_RULES:
@@ -684,27 +690,16 @@ class PreAffordPolicy:
         )
 
     def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:
-        """Screen ``pivots`` (best first) like :meth:`screen_pushes`: the first clear one
-        leads, the hazardous ones it passed over go last."""
-        hazardous = []
-        for j, p in enumerate(pivots):
-            p.hazard = pivot_hazard(obs.points, obs.is_object, p.contact, p.direction)
-            if not p.hazard:
-                return [*pivots[j:], *hazardous]
-            hazardous.append(p)
-        return hazardous
+        """Screen ``pivots`` (best first) like :meth:`screen_pushes`."""
+        return _screened(
+            pivots, lambda p: pivot_hazard(obs.points, obs.is_object, p.contact, p.direction)
+        )
 
     def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
         """Screen ``pushes`` (best first) in order until one is clear; return them with
         that one first and the hazardous ones it passed over last (``hazard`` set on
         every screened push)."""
-        hazardous = []
-        for j, p in enumerate(pushes):
-            p.hazard = self.push_hazard(obs, p.contact, p.displacement)
-            if not p.hazard:
-                return [*pushes[j:], *hazardous]
-            hazardous.append(p)
-        return hazardous
+        return _screened(pushes, lambda p: self.push_hazard(obs, p.contact, p.displacement))
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         """Top n1 points by A1, m1 proposals each, best by C1 first."""
@@ -801,6 +796,19 @@ class PreAffordPolicy:
         p = self.baseline(self.name)
         p.config = replace(self.config, **changes)
         return p
+
+
+def _screened(actions: list, hazard_of: Callable[[Any], str]) -> list:
+    """``actions`` (best first) screened in order until one is clear (``hazard`` set on
+    each screened one): that one first, then the unscreened rest, then the hazardous ones
+    it passed over."""
+    hazardous = []
+    for j, a in enumerate(actions):
+        a.hazard = hazard_of(a)
+        if not a.hazard:
+            return [*actions[j:], *hazardous]
+        hazardous.append(a)
+    return hazardous
 
 
 class NoPregraspPolicy(PreAffordPolicy):
