@@ -44,6 +44,7 @@ from scipy.spatial.transform import Rotation
 from explorer.controller import MAX_AUTO_STEPS, Controller, StepResult, WorldView
 from preafford.config import DEFAULT_SIM
 from preafford.geometry import SCENES
+from preafford.policy import STOP_TEXT
 from preafford.record import PARK_Z, heatmap_colors
 from preafford.sim import GraspOutcome, PushOutcome
 from preafford.sim.screen import HAZARD_TEXT
@@ -561,6 +562,8 @@ class ExplorerApp:
             if note is not None:
                 note.remove()
         self.draw(self.controller.view())
+        stop = self.controller.auto_stop
+        self.notify(client, "Auto finished", f"stopped pushing: {STOP_TEXT.get(stop, stop)}")
         return results
 
     # ------------------------------------------------------------------ GUI

@@ -290,6 +290,8 @@ class Controller:
         self.recordings_dir = Path(recordings_dir)
         self.meta = dict(meta or {})
         self._lock = threading.RLock()
+        #: Why the last Auto run stopped pushing (preafford.policy.STOP_REASONS; "" before).
+        self.auto_stop = ""
         self._version = 0
         self._world_id = 0
         self._session_id = 0
@@ -598,7 +600,7 @@ class Controller:
                 if on_step is not None:
                     on_step(result)
 
-            self.policy.run(
+            run = self.policy.run(
                 self._scene,
                 self._obj,
                 frame.state,
@@ -606,6 +608,7 @@ class Controller:
                 max_steps=max_steps,
                 on_step=step_done,
             )
+            self.auto_stop = run.stop
             return results
 
     def _apply(

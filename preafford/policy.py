@@ -279,6 +279,15 @@ class ScoredGrasp:
 #: step limit (max_steps; 1 without the closed loop) was reached; a pre-grasp action ended
 #: the episode unsafely. A plan that pushes has the reason "pregrasp".
 STOP_REASONS = ("graspable", "no_push", "no_gain", "all_unsafe", "limit", "unsafe")
+#: Each stop reason in words (for the explorer and reports).
+STOP_TEXT = {
+    "graspable": "c2_hat reached theta_g",
+    "no_push": "this setting does not push",
+    "no_gain": "no push was expected to gain min_push_gain",
+    "all_unsafe": "the screen passed none of the proposed pushes",
+    "limit": "the step limit (max_steps) was reached",
+    "unsafe": "a push ended the episode unsafely",
+}
 
 
 @dataclass

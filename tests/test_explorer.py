@@ -30,7 +30,7 @@ from explorer.serve import is_loopback
 from preafford.cli import app as cli
 from preafford.learning.networks import Module, ModuleConfig
 from preafford.learning.pointnet2 import PointNet2Config
-from preafford.policy import PolicyConfig, PreAffordPolicy
+from preafford.policy import STOP_TEXT, PolicyConfig, PreAffordPolicy
 from preafford.record import read_session, replay
 from preafford.sim import Grasp
 
@@ -251,8 +251,12 @@ def test_max_pushes_input_limits_the_auto_run(ctl):
         with pytest.raises(ValueError, match="integer in 0..100"):
             ctl.auto(max_steps=2.5)
         ui.max_pushes_input.value = 0
-        results = ui.run_auto()
+        client = FakeClient()
+        results = ui.run_auto(client)
         assert len(results) == 1 and isinstance(results[0].action, Grasp)
+        # It says why it stopped: at once graspable, or the limit of 0 pushes.
+        assert ctl.auto_stop in ("graspable", "limit")
+        assert client.notes[-1] == ("Auto finished", f"stopped pushing: {STOP_TEXT[ctl.auto_stop]}")
     finally:
         server.stop()
 

@@ -21,7 +21,13 @@ from preafford.learning.train import (
     train_grasp,
     train_pregrasp,
 )
-from preafford.policy import PIVOT_SETTING, SETTINGS, STOP_REASONS, PreAffordPolicy
+from preafford.policy import (
+    PIVOT_SETTING,
+    SETTINGS,
+    STOP_REASONS,
+    STOP_TEXT,
+    PreAffordPolicy,
+)
 
 TINY = TINY_BACKBONE
 DATA = dict(n_points=256, shard_size=8, shapes_per_category=5, scene_variants=3)
@@ -415,7 +421,7 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
             assert pushes == 0
         if name == "open_loop":
             assert pushes <= 1
-        assert run.stop in STOP_REASONS, name
+        assert run.stop in STOP_REASONS and run.stop in STOP_TEXT, name
         assert (run.stop == "unsafe") == (run.final is None)
         for before, after in zip(run.steps, run.steps[1:], strict=False):
             if isinstance(before.action, Push):  # the next plan's c2_hat
