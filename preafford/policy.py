@@ -139,6 +139,9 @@ class PolicyConfig:
     #: grasping (not in the paper; 0: grasp at once). Only the settings whose contact
     #: comes from A1 widen; the centre-point and random-direction baselines keep theirs.
     wider_points: int = 0
+    #: Also score P1's pushes at the object's centre point (the centre-point baseline's
+    #: contact) next to the top n1 points by A1 (not in the paper).
+    centre_contact: bool = False
     #: The screen's fall margin (m): a push "falls" when the object's carried centroid
     #: lands less than this inside the support seen around it
     #: (preafford.sim.screen.SUPPORT_MARGIN, where its calibration is written down).
@@ -711,8 +714,13 @@ class PreAffordPolicy:
         return _screened(pushes, lambda p: self.push_hazard(obs, p.contact, p.displacement))
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
-        """Top n1 points by A1, m1 proposals each, best by C1 first."""
+        """Top n1 points by A1 (and the centre point with PolicyConfig.centre_contact), m1
+        proposals each, best by C1 first."""
         top = self._top_object_points(maps.pregrasp, obs, self.config.pregrasp_points)
+        if self.config.centre_contact:
+            centre = centre_point_index(obs)
+            if centre not in top:
+                top = np.append(top, centre)
         return self.push_proposals_at(obs, top)
 
     def wider_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
@@ -807,6 +815,14 @@ class PreAffordPolicy:
         return p
 
 
+def centre_point_index(obs: Observation) -> int:
+    """The object point nearest the centroid of the observed object points (the
+    centre-point baseline's contact)."""
+    idx = np.flatnonzero(obs.is_object)
+    centre = obs.points[idx].mean(0)
+    return int(idx[np.argmin(np.linalg.norm(obs.points[idx] - centre, axis=1))])
+
+
 def _screened(actions: list, hazard_of: Callable[[Any], str]) -> list:
     """``actions`` (best first) screened in order until one is clear (``hazard`` set on
     each screened one): that one first, then the unscreened rest, then the hazardous ones
@@ -877,10 +893,7 @@ class CenterPointPolicy(PreAffordPolicy):
     closed_loop = False
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
-        idx = np.flatnonzero(obs.is_object)
-        centre = obs.points[idx].mean(0)
-        nearest = int(idx[np.argmin(np.linalg.norm(obs.points[idx] - centre, axis=1))])
-        return self.push_proposals_at(obs, [nearest])
+        return self.push_proposals_at(obs, [centre_point_index(obs)])
 
     def wider_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         return []  # the contact is the centre, by definition

@@ -454,6 +454,15 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     assert loaded.with_config(theta_g=0.0).plan(obs).reason == "graspable"
     assert veto.push_proposals[0].score == best
     assert never.with_config(min_push_gain=best - 1e-3).plan(obs).verdict == "pregrasp"
+    # centre_contact: the centre-point baseline's contact joins the top n1 points by A1.
+    from preafford.policy import centre_point_index
+
+    centre = centre_point_index(obs)
+    plain = {p.point_index for p in never.plan(obs).push_proposals}
+    both = {p.point_index for p in never.with_config(centre_contact=True).plan(obs).push_proposals}
+    assert both == plain | {centre} and len(plain) == never.config.pregrasp_points
+    centre_plan = never.baseline("center_point").plan(obs)
+    assert {p.point_index for p in centre_plan.push_proposals} == {centre}
     # The random-direction baseline has no C1 score to veto with.
     rand = never.baseline("random_direction").with_config(min_push_gain=best + 1e-3)
     assert rand.plan(obs).verdict == "pregrasp"
