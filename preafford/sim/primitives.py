@@ -263,6 +263,29 @@ def push_start(
     return np.array([*start_xy, tip_h + cfg.gripper.tip_z]), back
 
 
+def pivot_tip_offset(u2: np.ndarray, cfg: SimConfig = DEFAULT_SIM) -> np.ndarray:
+    """The pivoting gripper's origin relative to its fingers' leading lower edge (the
+    pressing edge), for the horizontal unit vector ``u2``."""
+    return np.array([*(-u2 * cfg.gripper.finger_width / 2), cfg.gripper.tip_z])
+
+
+def pivot_start(
+    points: np.ndarray, contact: np.ndarray, u2: np.ndarray, cfg: SimConfig = DEFAULT_SIM
+) -> tuple[np.ndarray, float]:
+    """Where a pivot along the horizontal unit vector ``u2`` lowers the gripper to (its
+    origin, world), and how far the object's ``points`` (N, 3) reach back of ``contact``
+    along ``u2``: the fingers' leading lower edge ``start_gap`` behind them, at the
+    contact's height clamped into the points' height (``min_tip_height`` above the lowest,
+    ``min_face_overlap`` below the highest; the lowest allowed when they are thinner)."""
+    vc = cfg.pivot
+    low_z, high_z = float(points[:, 2].min()), float(points[:, 2].max())
+    tip_lo = low_z + vc.min_tip_height
+    tip_h = float(np.clip(contact[2], tip_lo, max(high_z - vc.min_face_overlap, tip_lo)))
+    behind = max(0.0, float(np.max((contact[:2] - points[:, :2]) @ u2)))
+    edge = np.array([*(contact[:2] - u2 * (behind + vc.start_gap)), tip_h])
+    return edge + pivot_tip_offset(u2, cfg), behind
+
+
 def _park_and_settle(world: World) -> None:
     """Move the gripper out of the scene and let the object come to rest."""
     world.gripper.teleport(_PARK, 0.0)
@@ -538,14 +561,12 @@ def pivot(
             f"object is {(high_z - low_z) * 1000:.1f} mm tall: too thin for a pivot (needs > "
             f"{(vc.min_tip_height + vc.min_face_overlap) * 1000:.1f} mm)"
         )
-    tip_h = float(np.clip(contact[2], tip_lo, tip_hi))
-    behind = max(0.0, float(np.max((contact[:2] - verts[:, :2]) @ u2)))
     # Arc radius: how far the object reaches ahead of the contact point (to its pivot).
     arm = max(float(np.max((verts - contact) @ u)), cfg.gripper.finger_width)
     # Gripper origin relative to the fingers' leading lower edge (the pressing edge).
-    offset = np.array([*(-u2 * cfg.gripper.finger_width / 2), cfg.gripper.tip_z])
+    offset = pivot_tip_offset(u2, cfg)
     q = _fingers_down(u2)
-    low = np.array([*(contact[:2] - u2 * (behind + vc.start_gap)), tip_h]) + offset
+    low, behind = pivot_start(verts, contact, u2, cfg)
     high = low + up * vc.approach_height
     up_local = Rotation.from_quat(np.roll(np.asarray(state.quat), -1)).inv().apply(up)
 

@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.sim.gripper import swept_hits
-from preafford.sim.primitives import fingers_down, push_start
+from preafford.sim.primitives import fingers_down, pivot_start, push_start
 
 #: Support for the carried object is looked for among scene points within this horizontal
 #: radius (m) of where it starts or of where it is carried: farther surfaces say nothing
@@ -148,6 +148,25 @@ def _approach_hazard(
     return "path_collides" if slid[0] else ""
 
 
+def _parse(points, is_object, contact, vector, what: str):
+    """(object points, scene points, contact, horizontal unit vector u (3,), |vector|) of
+    one screened action; ValueError without object points or for a zero or non-finite
+    ``vector``."""
+    pts = np.asarray(points, np.float64)
+    mask = np.asarray(is_object, bool)
+    obj, scene = pts[mask], pts[~mask]
+    d = np.asarray(vector, np.float64)[:2]
+    length = float(np.linalg.norm(d))
+    if len(obj) == 0 or not math.isfinite(length) or length <= 0.0:
+        raise ValueError(f"{what}_hazard needs object points and a finite, non-zero {_NOUN[what]}")
+    u = np.array([d[0] / length, d[1] / length, 0.0])
+    return obj, scene, np.asarray(contact, np.float64), u, length
+
+
+#: What each screened action's vector is called in error messages.
+_NOUN = {"push": "displacement", "pivot": "direction"}
+
+
 def pivot_hazard(
     points: np.ndarray,
     is_object: np.ndarray,
@@ -160,25 +179,10 @@ def pivot_hazard(
     line through ``contact`` along ``direction``, fingertips at the contact's height
     clamped into the object's observed height, then moved until they touch), or "".
     The lift itself is not screened: it turns the object up against what is ahead."""
-    pts = np.asarray(points, np.float64)
-    mask = np.asarray(is_object, bool)
-    obj, scene = pts[mask], pts[~mask]
-    d = np.asarray(direction, np.float64)[:2]
-    norm = float(np.linalg.norm(d))
-    if len(obj) == 0 or not math.isfinite(norm) or norm <= 0.0:
-        raise ValueError("pivot_hazard needs object points and a finite, non-zero direction")
-    u2 = d / norm
-    u = np.array([u2[0], u2[1], 0.0])
-    c = np.asarray(contact, np.float64)
+    obj, scene, c, u, _ = _parse(points, is_object, contact, direction, "pivot")
+    # The primitive's own start rule, on the observed object points.
+    origin, _ = pivot_start(obj, c, u[:2], cfg)
     vc = cfg.pivot
-    low_z, high_z = float(obj[:, 2].min()), float(obj[:, 2].max())
-    tip_h = float(
-        np.clip(c[2], low_z + vc.min_tip_height, max(high_z - vc.min_face_overlap, low_z))
-    )
-    gap = max(0.0, float(np.max((c[:2] - obj[:, :2]) @ u2))) + vc.start_gap
-    origin = np.array(
-        [*(c[:2] - u2 * (gap + cfg.gripper.finger_width / 2)), tip_h + cfg.gripper.tip_z]
-    )
     return _approach_hazard(obj, scene, origin, u, vc.approach_height, vc.start_gap, cfg)
 
 
@@ -193,15 +197,7 @@ def push_hazard(
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
     land (see SUPPORT_MARGIN)."""
-    pts = np.asarray(points, np.float64)
-    mask = np.asarray(is_object, bool)
-    obj, scene = pts[mask], pts[~mask]
-    d = np.asarray(displacement, np.float64)[:2]
-    length = float(np.linalg.norm(d))
-    if len(obj) == 0 or not math.isfinite(length) or length <= 0.0:
-        raise ValueError("push_hazard needs object points and a finite, non-zero displacement")
-    u = np.array([d[0] / length, d[1] / length, 0.0])
-    c = np.asarray(contact, np.float64)
+    obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
     origin, back = push_start(obj, c, u, cfg)
