@@ -653,10 +653,9 @@ class PreAffordPolicy:
         # Pushes without a C1 score (the random-direction baseline) are never vetoed.
         vetoed = gain is not None and bool(pushes) and pushes[0].score < gain
         # Every push would end unsafely (screened): grasp instead.
-        vetoed = vetoed or (bool(pushes) and bool(pushes[0].hazard))
-        push_now = bool(pushes) and not vetoed
-        action = pushes[0].action if push_now else grasps[0].action
         no_clear_push = bool(pushes) and bool(pushes[0].hazard)
+        push_now = bool(pushes) and not (vetoed or no_clear_push)
+        action = pushes[0].action if push_now else grasps[0].action
         consider = c2_hat < self.config.theta_g and (
             self.config.pivot_rule == "compete" or no_clear_push
         )
@@ -676,7 +675,7 @@ class PreAffordPolicy:
         elif not pushes:
             reason = "no_push"
         else:
-            reason = "all_unsafe" if pushes[0].hazard else "no_gain"
+            reason = "all_unsafe" if no_clear_push else "no_gain"
         return Plan(
             "pregrasp" if push_now else "grasp",
             c2_hat,
