@@ -276,13 +276,9 @@ class ScoredGrasp:
         return Grasp(self.contact, self.euler)
 
 
-#: Why a plan grasps (``Plan.reason``) or why a closed loop stopped pushing (``Run.stop``):
-#: c2_hat reached theta_g; the setting proposed no push (W/o pre-grasping); the best push
-#: was expected to gain less than min_push_gain; every push was screened hazardous; the
-#: step limit (max_steps; 1 without the closed loop) was reached; a pre-grasp action ended
-#: the episode unsafely. A plan that pushes has the reason "pregrasp".
-STOP_REASONS = ("graspable", "no_push", "no_gain", "all_unsafe", "limit", "unsafe")
-#: Each stop reason in words (for the explorer and reports).
+#: Why a plan grasps (``Plan.reason``) or why a closed loop stopped pushing (``Run.stop``),
+#: each in words (for the explorer and reports). A plan that pushes has the reason
+#: "pregrasp".
 STOP_TEXT = {
     "graspable": "c2_hat reached theta_g",
     "no_push": "this setting does not push",
@@ -291,6 +287,7 @@ STOP_TEXT = {
     "limit": "the step limit (max_steps) was reached",
     "unsafe": "a push ended the episode unsafely",
 }
+STOP_REASONS = tuple(STOP_TEXT)
 
 
 @dataclass
