@@ -546,8 +546,9 @@ class Controller:
             return self._apply(action, outcome, self._push_source, frame.c2_hat, scores, animate)
 
     def grasp(self, at_selection: bool = False, animate: Animate | None = None) -> StepResult:
-        """Try the best grasp proposal (the necessity check's, or the best P2 proposal at
-        the selected point with ``at_selection``); the world is terminal afterwards."""
+        """Try the grasp the policy would choose from the necessity check's proposals (or
+        from the P2 proposals at the selected point with ``at_selection``); the world is
+        terminal afterwards."""
         with self._lock:
             frame = self._live_frame("grasp")
             if frame.obs is None:
@@ -560,7 +561,7 @@ class Controller:
                 props = list(frame.grasps)
             if not props:
                 raise ValueError("the grasp module proposed no grasp for this observation")
-            best = props[0]
+            best = self.policy.choose_grasp(frame.obs, props)
             outcome = grasp(self._scene, self._obj, frame.state, best.action)
             return self._apply(
                 best.action, outcome, "proposal", frame.c2_hat, {"c2": best.score}, animate

@@ -7,10 +7,12 @@ cached for the last observation, so a UI that asks for maps, proposals and a pla
 same observation pays once).
 
 Necessity check: c2_hat = mean C2 over the top n2 object points by A2 x m2 proposals of
-P2 (eq. 3). If c2_hat >= theta_g the object is grasped directly with the best-scoring
-(point, proposal); otherwise the top n1 object points by A1 get m1 proposals each from P1
-and the best by C1 is pushed. :meth:`run` repeats this until c2_hat >= theta_g or
-``max_steps`` pushes were made, then grasps.
+P2 (eq. 3). If c2_hat >= theta_g the object is grasped directly (the paper: with the
+best-scoring (point, proposal); here with the one of the top few whose score survives
+small tilts of the gripper best, :meth:`PreAffordPolicy.choose_grasp`); otherwise the top
+n1 object points by A1 get m1 proposals each from P1 and the best by C1 is pushed.
+:meth:`run` repeats this until c2_hat >= theta_g or ``max_steps`` pushes were made, then
+grasps.
 
 The wall pivot (an extension, not in the paper): a policy may hold a third module (A3 /
 P3 / C3, ``pivot/`` in its directory) learned like the push; with ``PolicyConfig.pivot``
@@ -34,8 +36,11 @@ from preafford.geometry import ObjectSpec, SceneSpec
 from preafford.learning.checkpoint import load_module, save_module
 from preafford.learning.networks import (
     Module,
+    axis_tilts,
     canonical_turn,
+    euler_to_matrix,
     input_features,
+    matrix_to_euler,
     rotate_actions,
     rotz,
 )
@@ -78,6 +83,9 @@ SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES), PIV
 #: Accepted fall margins (m): negative lets the carried centroid land that far outside
 #: the seen support; beyond these the screen would pass every push or none.
 FALL_MARGIN_RANGE = (-0.1, 0.2)
+#: Accepted tilts (rad) of the grasp choice's robustness test (beyond a quarter turn a
+#: tilted grasp is another grasp).
+GRASP_TILT_RANGE = (0.0, math.pi / 4)
 #: When the pivot is considered (PolicyConfig.pivot_rule).
 PIVOT_RULES = ("compete", "fallback")
 #: The pivot module's directory in a policy directory (optional).
@@ -103,6 +111,16 @@ class PolicyConfig:
     #: ranks points high whose grasps all collide; scoring more candidates finds the
     #: points where a collision-free grasp exists.
     grasp_candidates: int = 64
+    #: The grasp executed (not in the paper, whose is the best by C2): of the top this many
+    #: proposals by C2, the one whose score stays highest when the gripper is tilted by
+    #: ``grasp_choice_tilt`` about each of its own axes, both ways (the mean of C2 over the
+    #: proposal and its 6 tilts, each through the collision check). The maximum of C2 over
+    #: 200 proposals lands where the critic over-scores: measured on a validation seed,
+    #: the best proposal lifted the object less often than any of the next 11. 1: the
+    #: paper's rule.
+    grasp_choice_candidates: int = 6
+    #: The tilt (rad) of the grasp choice's robustness test.
+    grasp_choice_tilt: float = 0.15
     #: Pushes of the closed loop before the grasp is tried anyway (the paper sets no
     #: limit; 12 was chosen on a validation seed, see the README's Evaluation).
     max_steps: int = 12
@@ -158,10 +176,17 @@ class PolicyConfig:
             "grasp_points",
             "grasp_proposals",
             "grasp_candidates",
+            "grasp_choice_candidates",
             "n_points",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PolicyConfig.{name} must be >= 1")
+        lo, hi = GRASP_TILT_RANGE
+        if not (math.isfinite(self.grasp_choice_tilt) and lo < self.grasp_choice_tilt <= hi):
+            raise ValueError(
+                f"PolicyConfig.grasp_choice_tilt must be an angle in radians in ({lo}, {hi}], "
+                f"got {self.grasp_choice_tilt}"
+            )
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
         lo, hi = FALL_MARGIN_RANGE
@@ -301,6 +326,7 @@ class Plan:
     theta_g: float
     action: Push | Grasp
     source: str  # which policy chose it
+    #: The grasp the plan executes when it grasps (PreAffordPolicy.choose_grasp).
     best_grasp: ScoredGrasp
     push_proposals: list[ScoredPush] = field(default_factory=list)
     grasp_proposals: list[ScoredGrasp] = field(default_factory=list)
@@ -628,6 +654,41 @@ class PreAffordPolicy:
         keep = set(sorted(total, key=lambda i: (-total[i], i))[:n2])
         return [g for g in props if g.point_index in keep]
 
+    @torch.no_grad()
+    def score_grasps(self, obs: Observation, point_indices, euler) -> np.ndarray:
+        """C2 of given grasps: ``point_indices`` (K,) object points, ``euler`` (K, J, 3)
+        world xyz Euler angles -> (K, J) scores, 0 where the collision check (when on)
+        finds observed points in the gripper's approach."""
+        enc = self.encode(obs)
+        idx = np.atleast_1d(np.asarray(point_indices, np.int64))
+        values = torch.as_tensor(np.asarray(euler, np.float32), device=self.device)
+        k, j = values.shape[:2]
+        flat = values.reshape(-1, 3)
+        if enc.turn:  # into the network frame
+            flat = rotate_actions("grasp", flat, torch.full((k * j,), enc.turn, device=self.device))
+        space = self.grasp_module.action_space
+        actions = space.encode(flat).reshape(k, j, space.dim)
+        ti = torch.as_tensor(idx, device=self.device)
+        scores = self.grasp_module.critic(enc.f_grasp[0, ti], enc.xyz[0, ti], actions)
+        scores = scores.cpu().numpy()
+        if self.config.collision_check:
+            scores = scores * (grasp_hits(obs.points, idx, np.asarray(euler)) == 0)
+        return scores
+
+    def choose_grasp(self, obs: Observation, grasps: list[ScoredGrasp]) -> ScoredGrasp:
+        """The grasp to execute from proposals sorted best first by C2: of the top
+        ``grasp_choice_candidates``, the highest mean C2 over the grasp and its tilts
+        (PolicyConfig.grasp_choice_tilt); ties go to the higher C2."""
+        top = grasps[: self.config.grasp_choice_candidates]
+        if len(top) <= 1:
+            return grasps[0]
+        base = euler_to_matrix(torch.tensor([g.euler for g in top], dtype=torch.float64))
+        tilted = base[:, None] @ axis_tilts(self.config.grasp_choice_tilt).double()[None]
+        euler = matrix_to_euler(tilted).numpy()  # (K, 6, 3): tilts about the gripper's axes
+        tilt_scores = self.score_grasps(obs, [g.point_index for g in top], euler)
+        smoothed = (np.array([g.score for g in top]) + tilt_scores.sum(1)) / (1 + euler.shape[1])
+        return top[int(np.argmax(smoothed))]  # argmax keeps the first (higher C2) on ties
+
     def graspability(self, obs: Observation) -> float:
         """c2_hat (eq. 3)."""
         props = self.grasp_proposals(obs)
@@ -652,7 +713,8 @@ class PreAffordPolicy:
         # Every push would end unsafely (screened): grasp instead.
         no_clear_push = bool(pushes) and bool(pushes[0].hazard)
         push_now = bool(pushes) and not (vetoed or no_clear_push)
-        action = pushes[0].action if push_now else grasps[0].action
+        best_grasp = self.choose_grasp(obs, grasps)
+        action = pushes[0].action if push_now else best_grasp.action
         consider = c2_hat < self.config.theta_g and (
             self.config.pivot_rule == "compete" or no_clear_push
         )
@@ -679,7 +741,7 @@ class PreAffordPolicy:
             self.config.theta_g,
             action,
             self.name,
-            grasps[0],
+            best_grasp,
             pushes,
             grasps,
             pivots,
@@ -841,13 +903,14 @@ class NoPregraspPolicy(PreAffordPolicy):
         grasps = self.grasp_proposals(obs)
         c2_hat = float(np.mean([g.score for g in grasps]))
         reason = "graspable" if c2_hat >= self.config.theta_g else "no_push"
+        best = self.choose_grasp(obs, grasps)
         return Plan(
             "grasp",
             c2_hat,
             self.config.theta_g,
-            grasps[0].action,
+            best.action,
             self.name,
-            grasps[0],
+            best,
             [],
             grasps,
             reason=reason,

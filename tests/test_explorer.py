@@ -159,10 +159,13 @@ def test_push_changes_the_pose_and_undo_restores_it(ctl):
         ctl.undo()
 
 
-def test_grasp_is_terminal_until_undo(ctl):
-    before = ctl.view().state
+def test_grasp_is_terminal_until_undo(ctl, policy):
+    view = ctl.view()
+    before = view.state
     result = ctl.grasp()
     assert isinstance(result.action, Grasp) and result.source == "proposal"
+    # The grasp the policy itself would execute from the shown proposals.
+    assert result.action == policy.choose_grasp(view.obs, list(view.grasps)).action
     assert ctl.view().terminal
     for act in (ctl.grasp, lambda: ctl.select_index(0), ctl.auto):
         with pytest.raises(ValueError, match="Undo"):

@@ -618,6 +618,77 @@ def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
         assert g.score == (0.0 if h > 0 else pytest.approx(raw[(g.point_index, g.euler)]))
 
 
+def _tablet_policy(**config):
+    """A policy of untrained TINY modules and one observation of a tablet at the edge."""
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.networks import Module
+    from preafford.policy import PolicyConfig
+    from preafford.sim import observe, place
+    from preafford.sim.camera import CameraConfig
+
+    torch.manual_seed(1)
+    mods = [Module(ModuleConfig(action=a, backbone=TINY)) for a in ("push", "grasp")]
+    scene, obj = make_scene("edge", 3), make_object("tablet", 3)
+    obs = observe(scene, obj, place(scene, obj, seed=3), seed=1, config=CameraConfig(n_points=512))
+    return PreAffordPolicy(*mods, PolicyConfig(n_points=512, **config)), obs
+
+
+def test_scoring_given_grasps_reproduces_the_proposals_scores():
+    policy, obs = _tablet_policy()
+    idx = np.flatnonzero(obs.is_object)[:8]
+    props = policy.grasp_proposals_at(obs, idx)
+    scores = policy.score_grasps(
+        obs, [g.point_index for g in props], np.array([[g.euler] for g in props])
+    )
+    assert scores.shape == (len(props), 1)
+    assert np.allclose(scores[:, 0], [g.score for g in props], atol=1e-4)
+    assert (scores == 0).any()  # the collision check zeroes some, as for the proposals
+
+
+def test_the_grasp_choice_prefers_a_score_that_survives_tilts(monkeypatch):
+    from preafford.learning.networks import euler_to_matrix, rotation_angle
+    from preafford.policy import ScoredGrasp
+
+    policy, obs = _tablet_policy(grasp_choice_candidates=3, grasp_choice_tilt=0.2)
+    spike = ScoredGrasp(0, (0.0, 0.0, 0.0), (0.1, 0.2, 0.3), 0.9)
+    broad = ScoredGrasp(1, (0.0, 0.0, 0.0), (3.0, -0.4, 1.0), 0.8)
+    worse = ScoredGrasp(2, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.7)
+    beyond = ScoredGrasp(3, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.6)  # not a candidate
+    seen = {}
+
+    def tilted_scores(obs_, points, euler):
+        seen["points"], seen["euler"] = list(points), np.asarray(euler)
+        return np.array([[0.1] * 6, [0.8] * 6, [0.5] * 6, [1.0] * 6])[: len(points)]
+
+    monkeypatch.setattr(policy, "score_grasps", tilted_scores)
+    assert policy.choose_grasp(obs, [spike, broad, worse, beyond]) is broad
+    assert seen["points"] == [0, 1, 2]
+    # Six tilts per candidate, each the candidate turned by the tilt about one of the
+    # gripper's own axes (R R_axis: the same angle, and an axis fixed in the gripper).
+    for g, tilts in zip((spike, broad, worse), seen["euler"], strict=True):
+        base = euler_to_matrix(torch.tensor(g.euler, dtype=torch.float64))
+        turned = euler_to_matrix(torch.tensor(tilts, dtype=torch.float64))
+        assert np.allclose(rotation_angle(base.expand(6, 3, 3), turned).numpy(), 0.2)
+        local = (base.T @ turned).numpy()  # the tilt in the gripper's frame
+        kept = [int(np.argmax(np.abs(np.diag(r)) > 1 - 1e-9)) for r in local]
+        assert sorted(kept) == [0, 0, 1, 1, 2, 2]
+    # Equal robustness: the higher C2 wins; one candidate: the paper's best by C2.
+    monkeypatch.setattr(policy, "score_grasps", lambda *a: np.full((3, 6), 0.5))
+    assert policy.choose_grasp(obs, [spike, broad, worse]) is spike
+    one = policy.with_config(grasp_choice_candidates=1)
+    assert one.choose_grasp(obs, [worse, spike]) is worse
+
+
+def test_the_grasp_choice_settings_are_checked():
+    from preafford.policy import PolicyConfig
+
+    for bad in (0.0, -0.1, float("nan"), 1.0):
+        with pytest.raises(ValueError, match="grasp_choice_tilt must be an angle in radians"):
+            PolicyConfig(grasp_choice_tilt=bad)
+    with pytest.raises(ValueError, match="grasp_choice_candidates must be >= 1"):
+        PolicyConfig(grasp_choice_candidates=0)
+
+
 def test_on_policy_grasp_trials_execute_the_modules_best_proposals(
     grasp_run, tmp_path, monkeypatch
 ):

@@ -423,6 +423,20 @@ def rotz(angle: Tensor) -> Tensor:
     )
 
 
+def axis_tilts(angle: float) -> Tensor:
+    """(6, 3, 3): rotations by +-``angle`` (rad) about the x, y and z axes, in that order."""
+    c, s = math.cos(angle), math.sin(angle)
+    out = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            i, j = [a for a in range(3) if a != axis]
+            r = torch.eye(3)
+            r[i, i], r[j, j] = c, c
+            r[i, j], r[j, i] = -sign * s, sign * s
+            out.append(r)
+    return torch.stack(out)
+
+
 def rotate_actions(space_name: str, actions: Tensor, angle: Tensor) -> Tensor:
     """Turn interface actions by ``angle`` about the vertical: displacements and pivot
     directions rotate, grasp orientations are pre-multiplied by Rz(angle)."""
