@@ -15,6 +15,7 @@ Scene nodes (all under the server's shared scene):
                        [0, 1], as in the Rerun recordings)
 ``/cloud/environment`` the observed environment points in their camera colours
 ``/grasps``            the best grasp proposals as gripper glyphs coloured by C2
+``/grasps_chosen``     the one the policy would execute (thicker, magenta)
 ``/selection/*``       the contact point; above it, in a horizontal "push plane" clear
                        of the object, the P1 proposals (arrows coloured by C1), the push
                        arrow and its drag handle (transform controls restricted to the
@@ -78,6 +79,9 @@ PUSH_HEAD = 0.008
 HEAD_LENGTH = 0.012
 CONTACT_RADIUS = 0.006
 GLYPH_THICKNESS = 0.002
+#: The grasp the policy would execute is drawn thicker, in CHOSEN_GRASP_COLOR.
+CHOSEN_GLYPH_THICKNESS = 0.005
+CHOSEN_GRASP_COLOR = (255, 40, 200)
 STEM_THICKNESS = 0.001
 #: Colours (RGB 0-255).
 PUSH_COLOR = (255, 120, 0)
@@ -361,9 +365,10 @@ class ExplorerApp:
 
     def _draw_grasps(self, view: WorldView) -> None:
         if not view.grasps or view.terminal:
-            self.server.scene.add_line_segments(
-                "/grasps", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
-            )
+            for name in ("/grasps", "/grasps_chosen"):
+                self.server.scene.add_line_segments(
+                    name, np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
+                )
             return
         g = self._gripper_cfg
         half = g.max_opening / 2
@@ -379,18 +384,28 @@ class ExplorerApp:
             ],
             dtype=np.float64,
         )
+
+        def glyph(gr) -> np.ndarray:
+            return local @ _euler_matrix(gr.euler).T + np.asarray(gr.contact)
+
         segments, colors = [], []
         scores = np.array([gr.score for gr in view.grasps])
         for gr, color in zip(view.grasps, heatmap_colors(scores), strict=True):
-            rot = _euler_matrix(gr.euler)
-            world = local @ rot.T + np.asarray(gr.contact)
-            segments.append(world)
+            segments.append(glyph(gr))
             colors.append(np.broadcast_to(color, (len(local), 2, 3)))
         self.server.scene.add_line_segments(
             "/grasps",
             np.concatenate(segments).astype(np.float32),
             np.concatenate(colors).astype(np.uint8),
             thickness=GLYPH_THICKNESS,
+        )
+        chosen = view.chosen_grasp
+        self.server.scene.add_line_segments(
+            "/grasps_chosen",
+            (glyph(chosen) if chosen else local).astype(np.float32),
+            CHOSEN_GRASP_COLOR,
+            thickness=CHOSEN_GLYPH_THICKNESS,
+            visible=chosen is not None,
         )
 
     def _hide(self, name: str) -> None:
@@ -662,7 +677,7 @@ class ExplorerApp:
 
     def _build_act_panel(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Grasp and policy"):
-            best = gui.add_button("Grasp best proposal", color="green")
+            best = gui.add_button("Grasp (policy's choice)", color="green")
 
             @best.on_click
             @self.reported("Grasp")

@@ -134,6 +134,8 @@ class _Frame:
     grasps: tuple[ScoredGrasp, ...]
     c2_hat: float | None
     terminal: str = ""  # why no further action is possible from here ("" = it is)
+    #: The grasp the policy would execute (PreAffordPolicy.choose_grasp); None: no grasps.
+    chosen: ScoredGrasp | None = None
 
 
 @dataclass(frozen=True)
@@ -163,6 +165,8 @@ class WorldView:
     obs: Observation | None
     maps: AffordanceMaps | None
     grasps: tuple[ScoredGrasp, ...]
+    #: The grasp the policy would execute (drawn highlighted; the Grasp button runs it).
+    chosen_grasp: ScoredGrasp | None
     c2_hat: float | None
     theta_g: float
     selection: Selection | None
@@ -421,7 +425,9 @@ class Controller:
         maps = self.policy.affordance_maps(obs)
         grasps = self.policy.grasp_proposals(obs, maps)
         c2_hat = float(np.mean([g.score for g in grasps])) if grasps else 0.0
-        return _Frame(state, step, obs, maps, tuple(grasps[:VIEW_GRASPS]), c2_hat, terminal)
+        chosen = self.policy.choose_grasp(obs, grasps) if grasps else None
+        shown = tuple(grasps[:VIEW_GRASPS])
+        return _Frame(state, step, obs, maps, shown, c2_hat, terminal, chosen)
 
     def _log_frame(self, frame: _Frame) -> None:
         if self._recorder is None or frame.obs is None or frame.maps is None:
@@ -557,11 +563,11 @@ class Controller:
                 if self._selection is None:
                     raise ValueError("click on the object first to choose the grasp point")
                 props = self.policy.grasp_proposals_at(frame.obs, self._selection.index)
+                best = self.policy.choose_grasp(frame.obs, props) if props else None
             else:
-                props = list(frame.grasps)
-            if not props:
+                best = frame.chosen
+            if best is None:
                 raise ValueError("the grasp module proposed no grasp for this observation")
-            best = self.policy.choose_grasp(frame.obs, props)
             outcome = grasp(self._scene, self._obj, frame.state, best.action)
             return self._apply(
                 best.action, outcome, "proposal", frame.c2_hat, {"c2": best.score}, animate
@@ -843,6 +849,7 @@ class Controller:
             obs=top.obs,
             maps=top.maps,
             grasps=top.grasps,
+            chosen_grasp=top.chosen,
             c2_hat=top.c2_hat,
             theta_g=float(self.policy.config.theta_g),
             selection=self._selection,

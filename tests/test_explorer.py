@@ -164,8 +164,9 @@ def test_grasp_is_terminal_until_undo(ctl, policy):
     before = view.state
     result = ctl.grasp()
     assert isinstance(result.action, Grasp) and result.source == "proposal"
-    # The grasp the policy itself would execute from the shown proposals.
-    assert result.action == policy.choose_grasp(view.obs, list(view.grasps)).action
+    # The grasp the view highlights, which is the policy's own choice.
+    assert view.chosen_grasp == policy.choose_grasp(view.obs, list(view.grasps))
+    assert result.action == view.chosen_grasp.action
     assert ctl.view().terminal
     for act in (ctl.grasp, lambda: ctl.select_index(0), ctl.auto):
         with pytest.raises(ValueError, match="Undo"):

@@ -24,7 +24,7 @@ import pytest
 import torch
 
 from explorer import browser
-from explorer.app import ExplorerApp, make_server
+from explorer.app import CHOSEN_GRASP_COLOR, ExplorerApp, make_server
 from explorer.controller import Controller, pick_point
 from preafford.learning.networks import Module, ModuleConfig
 from preafford.policy import DEFAULT_MODEL, PreAffordPolicy
@@ -39,6 +39,10 @@ pytestmark = pytest.mark.skipif(
 
 #: Heatmap pixels the first frame must show (the object covers thousands at 1280x800).
 MIN_HEATMAP_PIXELS = 200
+#: Pixels of the highlighted grasp glyph (5 mm lines, ~8 cm across, at ~0.5 m).
+MIN_CHOSEN_GRASP_PIXELS = 20
+#: Line segments are lit: (255, 40, 200) was read back as 220-246 / 43-58 / 194-204.
+LIT_TOLERANCE = 40
 #: Clicks avoid the software-rendering notice (top left) and the control panel (right).
 SAFE_X = (340, 860)
 SAFE_Y = (170, 780)
@@ -107,6 +111,24 @@ def heatmap_pixels(page, controller: Controller) -> int:
 def test_page_draws_the_heatmap_point_cloud(explorer):
     controller, _, page, _ = explorer
     assert browser.wait_until(lambda: heatmap_pixels(page, controller) >= MIN_HEATMAP_PIXELS)
+
+
+def test_the_grasp_the_policy_would_execute_is_drawn_highlighted(explorer):
+    controller, ui, page, _ = explorer
+    assert controller.view().chosen_grasp is not None
+    magenta = np.array([CHOSEN_GRASP_COLOR])
+
+    def shown() -> int:
+        return browser.count_colors(browser.read_canvas(page), magenta, LIT_TOLERANCE)
+
+    assert browser.wait_until(lambda: shown() >= MIN_CHOSEN_GRASP_PIXELS)
+    # Hidden with the grasp glyphs (e.g. after a grasp), the colour is gone.
+    ui.server.scene.add_line_segments(
+        "/grasps_chosen", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
+    )
+    assert browser.wait_until(lambda: shown() == 0)
+    ui.draw(controller.view(), force=True)
+    assert browser.wait_until(lambda: shown() >= MIN_CHOSEN_GRASP_PIXELS)
 
 
 def aim_at_object(controller: Controller, client) -> tuple[int, tuple[float, float]]:
