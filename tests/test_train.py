@@ -124,6 +124,30 @@ def test_a_run_from_before_a_new_config_field_resumes_at_its_old_value(grasp_run
         tiny("push", value_loss="huber")
 
 
+def test_a_head_weighted_zero_leaves_the_backbone_to_the_other(datasets, tmp_path):
+    """critic_weight 0: the backbone learns for P alone and the critic stays at its
+    initialisation (the paper's separate backbones, measured in the README)."""
+    from preafford.learning.checkpoint import load_module
+    from preafford.learning.networks import Module
+
+    cfg = tiny("grasp", critic_weight=0.0)
+    train_grasp([datasets / "grasp"], tmp_path / "p_only", cfg, progress=False)
+    trained = load_module(tmp_path / "p_only" / "module", action="grasp")
+    torch.manual_seed(cfg.seed)
+    init = Module(cfg.module)
+    for name, head in (("critic", "critic_head"), ("backbone", "backbone")):
+        same = all(
+            torch.equal(a, b)
+            for a, b in zip(
+                getattr(trained, head).parameters(), getattr(init, head).parameters(), strict=True
+            )
+        )
+        assert same == (name == "critic"), name
+    for bad in ((0.0, 0.0), (-1.0, 1.0), (1.0, float("nan"))):
+        with pytest.raises(ValueError, match="critic_weight and proposal_weight must be finite"):
+            tiny("grasp", critic_weight=bad[0], proposal_weight=bad[1])
+
+
 @pytest.mark.parametrize(("loss", "fit"), [("l1", 0.0), ("mse", 0.3)])
 def test_value_losses_fit_the_median_or_the_mean_reward(loss, fit):
     from preafford.learning.train import VALUE_LOSSES

@@ -188,7 +188,11 @@ class TrainConfig:
     #: Adam learning rate and weight decay.
     lr: float = 1e-3
     weight_decay: float = 1e-5
-    #: Weight of the proposal loss next to the critic loss in the first stage.
+    #: Weights of the critic and the proposal loss in the first stage, which trains the
+    #: shared backbone. One of them 0 lets the backbone learn for the other head alone,
+    #: as the paper's separate backbone of each network would (measured in the README's
+    #: Deviations).
+    critic_weight: float = 1.0
     proposal_weight: float = 1.0
     #: Turn each batch by a random angle about the vertical.
     rotate: bool = True
@@ -226,6 +230,12 @@ class TrainConfig:
         ):
             if int(getattr(self, name)) < 0 or (name == "batch_size" and self.batch_size < 1):
                 raise ValueError(f"TrainConfig.{name} must be a positive integer")
+        weights = (self.critic_weight, self.proposal_weight)
+        if not all(math.isfinite(w) and w >= 0 for w in weights) or not any(weights):
+            raise ValueError(
+                "TrainConfig.critic_weight and proposal_weight must be finite and >= 0, "
+                f"and not both 0; got {weights}"
+            )
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError("TrainConfig.lr must be a positive number, e.g. 1e-3")
         if self.device not in ("cpu", "cuda"):
@@ -628,10 +638,17 @@ def train_module(
             loss_p = torch.zeros((), device=dev)
             if ok.any():
                 loss_p = module.proposal_loss(f_c[ok], p_c[ok], net_act[ok], tgen)
-            loss = loss_c + cfg.proposal_weight * loss_p
+            # A head weighted 0 is left out of the graph: no gradient, so Adam's weight
+            # decay does not move it either.
+            loss = torch.zeros((), device=dev)
+            if cfg.critic_weight:
+                loss = loss + cfg.critic_weight * loss_c
+            if cfg.proposal_weight and ok.any():
+                loss = loss + cfg.proposal_weight * loss_p
             opt.zero_grad()
-            loss.backward()
-            opt.step()
+            if loss.requires_grad:
+                loss.backward()
+                opt.step()
             run.state["step"] += 1
             bar.update(1)
             bar.set_postfix(
