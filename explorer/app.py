@@ -691,6 +691,15 @@ class ExplorerApp:
             def _(event: viser.GuiEvent) -> None:
                 self.run_grasp(event.client, at_selection=True)
 
+            nxt = gui.add_button("Policy's next step")
+
+            @nxt.on_click
+            @self.reported("Policy's next step")
+            def _(event: viser.GuiEvent) -> None:
+                view, text = self.controller.suggest()
+                self.draw(view)
+                self.notify(event.client, "Policy's next step", text)
+
             self.max_pushes_input = gui.add_number(
                 "Max pushes",
                 self.controller.policy.config.max_steps,

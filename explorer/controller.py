@@ -35,7 +35,14 @@ import numpy as np
 
 from preafford.config import DEFAULT_SIM
 from preafford.geometry import CATEGORIES, SCENES, ObjectSpec, SceneSpec, make_object, make_scene
-from preafford.policy import AffordanceMaps, PreAffordPolicy, RunStep, ScoredGrasp, ScoredPush
+from preafford.policy import (
+    STOP_TEXT,
+    AffordanceMaps,
+    PreAffordPolicy,
+    RunStep,
+    ScoredGrasp,
+    ScoredPush,
+)
 from preafford.record import RecordingError, Session, SessionRecorder
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, place, push
 from preafford.sim.camera import Observation
@@ -532,6 +539,35 @@ class Controller:
                 raise ValueError(f"proposal rank must be in 0..{len(props) - 1}, got {rank}")
             self._adopt(props[rank])
             return self._changed()
+
+    def suggest(self) -> tuple[WorldView, str]:
+        """What the policy would do next from the current state, without doing it: for a
+        push, its contact point is selected and its displacement becomes the push vector
+        (source "policy"; Run push executes it); for a grasp, the highlighted grasp is the
+        one it would execute. Returns the view and the plan's reason in words."""
+        with self._lock:
+            frame = self._live_frame("ask the policy")
+            if frame.obs is None:
+                raise ValueError("there is no observation to plan on")
+            plan = self.policy.plan(frame.obs)
+            c2 = f"c2_hat {plan.c2_hat:.2f} against theta_g {plan.theta_g:.2f}"
+            if plan.verdict == "grasp":
+                why = STOP_TEXT.get(plan.reason, plan.reason)
+                return self._changed(), f"it would grasp ({why}; {c2})"
+            action = plan.action
+            best = plan.push_proposals[0] if plan.push_proposals else None
+            if not isinstance(action, Push) or best is None or best.action != action:
+                raise ValueError("the policy's next step is not a push the explorer can show")
+            self._select(frame, best.point_index)
+            self._push_vector = check_push_vector(*best.displacement)
+            self._push_source = "policy"
+            self._push_score = best.score
+            dx, dy = best.displacement
+            text = (
+                f"it would push {math.hypot(dx, dy):.3f} m from the selected point "
+                f"(C1 {best.score:.3f}, the best clear push of {len(plan.push_proposals)}; {c2})"
+            )
+            return self._changed(), text
 
     # ------------------------------------------------------------------ steps
     def push(self, animate: Animate | None = None) -> StepResult:

@@ -174,6 +174,28 @@ def test_grasp_is_terminal_until_undo(ctl, policy):
     assert ctl.undo().state == before and not ctl.view().terminal
 
 
+def test_the_policys_next_step_is_shown_and_runs_only_on_request(ctl, policy, tmp_path):
+    view = ctl.view()
+    plan = policy.plan(view.obs)
+    assert plan.verdict == "pregrasp"  # a flat tablet on the table
+    best = plan.push_proposals[0]
+    shown, text = ctl.suggest()
+    assert shown.state == view.state and len(shown.history) == 0  # nothing ran
+    assert shown.selection.index == best.point_index
+    assert shown.push_vector == pytest.approx(best.displacement)
+    assert shown.push_source == "policy" and text.startswith("it would push")
+    result = ctl.push()
+    assert result.source == "policy" and result.action == best.action
+    # A policy that finds everything graspable would grasp: the text says why.
+    sure = Controller(policy.with_config(theta_g=0.0), "edge", "tablet", 0, recordings_dir=tmp_path)
+    try:
+        shown, text = sure.suggest()
+        assert shown.selection is None and shown.push_vector is None
+        assert text.startswith("it would grasp (c2_hat reached theta_g")
+    finally:
+        sure.close()
+
+
 def test_bad_input_is_rejected_with_a_clear_message(ctl):
     with pytest.raises(ValueError, match="click on the object first"):
         ctl.set_push_vector(0.1, 0.0)
