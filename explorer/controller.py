@@ -511,9 +511,9 @@ class Controller:
             self._adopt(first)
         return self._changed()
 
-    def _adopt(self, proposal: ScoredPush) -> None:
+    def _adopt(self, proposal: ScoredPush, source: str = "proposal") -> None:
         self._push_vector = check_push_vector(*proposal.displacement)
-        self._push_source = "proposal"
+        self._push_source = source
         self._push_score = proposal.score
 
     def set_push_vector(self, dx: object, dy: object) -> WorldView:
@@ -559,9 +559,7 @@ class Controller:
             if not isinstance(action, Push) or best is None or best.action != action:
                 raise ValueError("the policy's next step is not a push the explorer can show")
             self._select(frame, best.point_index)
-            self._push_vector = check_push_vector(*best.displacement)
-            self._push_source = "policy"
-            self._push_score = best.score
+            self._adopt(best, source="policy")
             dx, dy = best.displacement
             text = (
                 f"it would push {math.hypot(dx, dy):.3f} m from the selected point "

@@ -561,8 +561,8 @@ class PreAffordPolicy:
             back = torch.full((flat.shape[0],), -enc.turn, device=flat.device)
             values = rotate_actions(module.action_space.name, flat, back).reshape(values.shape)
         values = values.cpu().numpy()
-        if module.action_space.name == "grasp" and self.config.collision_check:
-            scores = scores * (grasp_hits(enc.obs.points, idx.cpu().numpy(), values) == 0)
+        if module.action_space.name == "grasp":
+            scores = self._collision_checked(obs, idx.cpu().numpy(), values, scores)
         out = [
             make(
                 int(idx[j]),
@@ -670,10 +670,16 @@ class PreAffordPolicy:
         actions = space.encode(flat).reshape(k, j, space.dim)
         ti = torch.as_tensor(idx, device=self.device)
         scores = self.grasp_module.critic(enc.f_grasp[0, ti], enc.xyz[0, ti], actions)
-        scores = scores.cpu().numpy()
-        if self.config.collision_check:
-            scores = scores * (grasp_hits(obs.points, idx, np.asarray(euler)) == 0)
-        return scores
+        return self._collision_checked(obs, idx, np.asarray(euler), scores.cpu().numpy())
+
+    def _collision_checked(
+        self, obs: Observation, idx: np.ndarray, euler: np.ndarray, scores: np.ndarray
+    ) -> np.ndarray:
+        """Grasp ``scores`` (K, m) with 0 where the open gripper's approach sweeps through
+        observed points (PolicyConfig.collision_check; unchanged when it is off)."""
+        if not self.config.collision_check:
+            return scores
+        return scores * (grasp_hits(obs.points, idx, euler) == 0)
 
     def choose_grasp(self, obs: Observation, grasps: list[ScoredGrasp]) -> ScoredGrasp:
         """The grasp to execute from proposals sorted best first by C2: of the top

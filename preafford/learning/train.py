@@ -640,11 +640,8 @@ def train_module(
                 loss_p = module.proposal_loss(f_c[ok], p_c[ok], net_act[ok], tgen)
             # A head weighted 0 is left out of the graph: no gradient, so Adam's weight
             # decay does not move it either.
-            loss = torch.zeros((), device=dev)
-            if cfg.critic_weight:
-                loss = loss + cfg.critic_weight * loss_c
-            if cfg.proposal_weight and ok.any():
-                loss = loss + cfg.proposal_weight * loss_p
+            terms = ((cfg.critic_weight, loss_c), (cfg.proposal_weight, loss_p))
+            loss = sum((w * term for w, term in terms if w), torch.zeros((), device=dev))
             opt.zero_grad()
             if loss.requires_grad:
                 loss.backward()
