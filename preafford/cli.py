@@ -97,6 +97,16 @@ def collect(
         float,
         typer.Option(help="Pre-grasp, with --proposal-model: share of random clear proposals."),
     ] = 0.5,
+    loop_policy: Annotated[
+        str,
+        typer.Option(
+            help="Grasp trials at the states a policy's closed loop stops at (a policy "
+            "directory); its grasps are --proposal-grasps of each state's grasps."
+        ),
+    ] = "",
+    loop_pushes: Annotated[
+        int, typer.Option(help="With --loop-policy: at most this many of its pushes first.")
+    ] = 6,
 ) -> None:
     """Collect grasp or pre-grasp trials into sharded, resumable storage."""
     from preafford.learning.collect import CollectConfig
@@ -114,6 +124,10 @@ def collect(
                 proposal_grasps=proposal_grasps,
                 prior_pushes=prior_pushes,
                 explore_share=explore_share,
+            )
+        if loop_policy:
+            kw.update(
+                loop_policy=loop_policy, loop_pushes=loop_pushes, proposal_grasps=proposal_grasps
             )
         cfg = CollectConfig(
             kind=kind, seed=seed, n_points=points, feature_share=feature_share, **kw
@@ -389,6 +403,30 @@ def data_merge(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     typer.echo(json.dumps({"copied_shards": n, "out": str(out)}))
+
+
+@data_app.command("decisions")
+def data_decisions(
+    data: Annotated[Path, typer.Argument(help="A grasp dataset (e.g. loop-state trials).")],
+    model: Annotated[
+        list[str], typer.Option(help="Policy directory; repeat to compare (default: shipped).")
+    ] = None,
+    all_shapes: Annotated[
+        bool, typer.Option("--all-shapes", help="Every state, not only held-out shapes.")
+    ] = False,
+    limit: Annotated[int, typer.Option(help="At most this many states (0: all).")] = 0,
+    workers: Annotated[int, typer.Option(help="Processes (0 = all cores).")] = 0,
+) -> None:
+    """Each policy's stop decision (c2_hat >= theta_g) and chosen grasp, executed, at the
+    stored states: precision and recall of its stops per hard / easy objects (JSON)."""
+    from preafford.learning.decisions import grasp_decisions
+
+    try:
+        report = grasp_decisions(data, list(model or [""]), not all_shapes, limit or None, workers)
+    except (ValueError, OSError) as exc:  # a bad dataset or checkpoint
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(report, indent=2))
 
 
 @bench_app.command("infer")

@@ -40,6 +40,9 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         onpolicy_push_steps=(2, 1, 1),
         pivot_trials=3,
         pivot_steps=(2, 1, 1),
+        loop_grasp_trials=2,
+        loop_pushes=1,
+        loop_grasp_steps=(2, 1, 1),
     )
     summary = _run(cfg, tmp_path)
     out = tmp_path / "run"
@@ -86,10 +89,26 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     for k, v in tuned.state_dict().items():  # the policy holds the fine-tuned module
         assert (v == policy.pregrasp.state_dict()[k]).all(), k
     assert policy.meta["data"]["fitted_pregrasp_trials"] == 2
+    # Loop-state grasp trials: new states where the first full policy's loop stopped
+    # (its own grasp first), then the last grasp module fine-tuned on all grasp data; the
+    # policy holds that module beside the pre-grasp module trained before it.
+    loop = TrialStore(out / "data" / "grasp_loop")
+    assert sorted(m["index"] for m in loop.meta) == [12, 13]
+    assert loop.config["loop_policy"] == str(out / "policy_loop")
+    assert loop.config["loop_pushes"] == 1
+    assert all(m["grasps"][0]["sampler"] == "choice" for m in loop.meta if m["valid"])
+    assert all(0 <= m["loop_pushes"] <= 1 for m in loop.meta if m["valid"])
+    ft_loop = json.loads((out / "grasp_loop" / "metrics.json").read_text())
+    assert ft_loop["config"]["init"] == str(out / "grasp_onpolicy2" / "module")
+    assert ft_loop["trials"] == 14 and ft_loop["config"]["critic_steps"] == 2
+    tuned_grasp = load_module(out / "grasp_loop" / "module", action="grasp")
+    for k, v in tuned_grasp.state_dict().items():
+        assert (v == policy.grasp_module.state_dict()[k]).all(), k
+    assert policy.meta["data"]["loop_grasp_trials"] == 2
     # The wall pivot module (an extension): its own trials, the final grasp module's relay.
     assert TrialStore(out / "data" / "pivot").kind == "pivot"
     piv = json.loads((out / "pivot" / "metrics.json").read_text())
-    assert piv["grasp_model"] == str(out / "grasp_onpolicy2" / "module")
+    assert piv["grasp_model"] == str(out / "grasp_loop" / "module")
     assert piv["config"]["module"]["action"] == "pivot" and piv["trials"] == 3
     assert policy.pivot_module is not None and policy.meta["data"]["pivot_trials"] == 3
     assert "pivot" in policy.meta["validation"]
@@ -107,6 +126,8 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         "train_pregrasp",
         "collect_pregrasp_onpolicy",
         "train_pregrasp_onpolicy",
+        "collect_grasp_loop",
+        "train_grasp_loop",
         "collect_pivot",
         "train_pivot",
     }

@@ -819,7 +819,7 @@ def test_on_policy_pregrasp_trials_execute_the_policys_screened_pushes(monkeypat
     # Deterministic like every trial: the policy's proposals are seeded by the observation.
     assert run_trial(cfg, 3).meta == run_trial(cfg, 3).meta
     # Not exploring, the push is the best by C1 that the screen finds clear.
-    policy = collect_mod._proposal_policy(str(DEFAULT_MODEL), "pregrasp")
+    policy = collect_mod._proposal_policy(str(DEFAULT_MODEL), True)
     explore, chosen, obs = next(c for c in calls if c[1] is not None)
     best = policy_push(policy, obs, False, np.random.default_rng(0))
     ranked = policy.choose_pushes(obs, policy.affordance_maps(obs))
@@ -829,6 +829,81 @@ def test_on_policy_pregrasp_trials_execute_the_policys_screened_pushes(monkeypat
     assert best.action == first_clear.action and best.score == max(
         p.score for p in ranked[: ranked.index(first_clear) + 1]
     )
+
+
+def test_loop_state_grasp_trials_grasp_where_the_policys_closed_loop_stops(monkeypatch, tmp_path):
+    from preafford.learning import collect as collect_mod
+    from preafford.learning.collect import cached_object, cached_scene, run_trial
+    from preafford.policy import DEFAULT_MODEL
+    from preafford.sim import Grasp, ObjectState, grasp
+
+    seen = []
+    real = collect_mod.loop_grasps
+
+    def spy(policy, obs, k):
+        seen.append((real(policy, obs, k), obs))
+        return seen[-1][0]
+
+    monkeypatch.setattr(collect_mod, "loop_grasps", spy)
+    cfg = CollectConfig(
+        kind="grasp",
+        loop_policy=str(DEFAULT_MODEL),
+        loop_pushes=3,
+        proposal_grasps=3,
+        categories=("tablet", "keyboard", "bottle"),
+        **{**DATA, "n_points": 1024},  # the shipped backbone samples 512 points first
+    )
+    policy = collect_mod._proposal_policy(str(DEFAULT_MODEL), True)
+    theta = policy.config.theta_g
+    stops = set()
+    for i in range(7):
+        seen.clear()
+        trial = run_trial(cfg, i)
+        m = trial.meta
+        assert m["valid"], m["error"]
+        assert 0 <= m["loop_pushes"] <= m["loop_budget"] <= 3
+        assert len(m["loop_c2"]) == m["loop_pushes"] + 1 and m["pushed"] == (m["loop_pushes"] > 0)
+        # Every plan before the last chose a push; the last one says why the loop stopped.
+        assert all(c < theta for c in m["loop_c2"][:-1])
+        stops.add(m["loop_stop"])
+        if m["loop_stop"] == "graspable":
+            assert m["loop_c2"][-1] >= theta
+        elif m["loop_stop"] == "drawn":
+            assert m["loop_pushes"] == m["loop_budget"] and m["loop_c2"][-1] < theta
+        else:
+            assert m["loop_stop"] in {"all_unsafe", "no_gain", "unsafe"}
+        ((drawn, obs),) = seen
+        samplers = [g["sampler"] for g in m["grasps"]]
+        assert len(samplers) == cfg.grasps_per_state
+        assert samplers[: len(drawn)] == ["choice"] + ["proposal"] * (len(drawn) - 1)
+        assert "choice" not in samplers[len(drawn) :] and "proposal" not in samplers[len(drawn) :]
+        # The first grasp is the one the closed loop would execute on this observation.
+        props = policy.grasp_proposals(obs)
+        chosen = policy.choose_grasp(obs, props)
+        assert m["grasps"][0]["contact_index"] == chosen.point_index
+        assert tuple(m["grasps"][0]["euler"]) == chosen.euler
+        assert len({g["contact_index"] for g in m["grasps"][: len(drawn)]}) == len(drawn)
+        # Its label is the simulator's outcome of that grasp from the stored state.
+        a = trial.arrays["state"]
+        state = ObjectState(tuple(a[:3]), tuple(a[3:]))
+        g0 = m["grasps"][0]
+        scene = cached_scene(m["scene"], m["scene_seed"])
+        obj = cached_object(m["category"], m["shape"])
+        assert (
+            grasp(scene, obj, state, Grasp(tuple(g0["contact"]), tuple(g0["euler"]))).success
+            == (g0["success"])
+        )
+    assert stops - {"drawn"}, "no trial reached a stop of the policy's own"
+    assert run_trial(cfg, 2).meta == run_trial(cfg, 2).meta
+    with pytest.raises(ValueError, match="loop_policy is for grasp trials"):
+        CollectConfig(kind="pregrasp", loop_policy=str(DEFAULT_MODEL))
+    with pytest.raises(ValueError, match="exclude each other"):
+        CollectConfig(kind="grasp", loop_policy=str(DEFAULT_MODEL), proposal_model="x")
+    with pytest.raises(ValueError, match="loop_pushes must be >= 0"):
+        CollectConfig(kind="grasp", loop_policy=str(DEFAULT_MODEL), loop_pushes=-1)
+    with pytest.raises(ValueError, match="proposal model"):
+        bad = CollectConfig(kind="grasp", loop_policy=str(tmp_path / "none"), **DATA)
+        collect(bad, tmp_path / "bad", 1, workers=1, progress=False)
 
 
 def test_push_stats_count_pushes_by_sampler(tmp_path):

@@ -128,6 +128,17 @@ class CollectConfig:
     #: closed loop after earlier pushes are in the data, not only first placements. An
     #: unsafe one is undone (the recorded push starts from the last safe state).
     prior_pushes: int = 1
+    #: Loop-state grasp trials (not in the paper): a policy directory (``RUN/policy``)
+    #: whose closed loop brings each state to where it would grasp. The object is placed
+    #: like a pre-grasp trial, then the policy observes and plans up to k times (k drawn
+    #: uniformly from 0..``loop_pushes``), making its screened best push each time and
+    #: stopping early at its grasp verdict (c2_hat >= theta_g, or no clear push); the
+    #: state where it stopped is grasped ``grasps_per_state`` times, the first the grasp
+    #: the loop would execute, then the module's best at ``proposal_grasps - 1`` other
+    #: points, the rest from the mixture. A grasp critic trained on random states is
+    #: over-confident on exactly these states (README, Evaluation). Empty: no loop.
+    loop_policy: str = ""
+    loop_pushes: int = 6
     #: On-policy pre-grasp trials: share of recorded pushes that are the first clear one
     #: of the policy's proposals in random order, instead of its best by C1 (the critic
     #: then also learns the pushes next to its choice).
@@ -217,7 +228,16 @@ class CollectConfig:
             raise ValueError(f"CollectConfig.prior_pushes must be >= 0, got {self.prior_pushes}")
         if self.proposal_model and self.kind == "pivot":
             raise ValueError("CollectConfig.proposal_model is for grasp and pre-grasp trials")
-        if self.proposal_model and self.kind == "grasp":
+        if self.loop_policy and self.kind != "grasp":
+            raise ValueError("CollectConfig.loop_policy is for grasp trials")
+        if self.loop_policy and self.proposal_model:
+            raise ValueError(
+                "CollectConfig.loop_policy and proposal_model exclude each other: loop-state "
+                "trials take their proposals from the loop policy's grasp module"
+            )
+        if self.loop_pushes < 0:
+            raise ValueError(f"CollectConfig.loop_pushes must be >= 0, got {self.loop_pushes}")
+        if (self.proposal_model or self.loop_policy) and self.kind == "grasp":
             if self.proposal_grasps > self.grasps_per_state:
                 raise ValueError(
                     f"CollectConfig.proposal_grasps ({self.proposal_grasps}) must be <= "
@@ -249,6 +269,8 @@ ADDED_FIELDS = (
     "prior_pushes",
     "explore_share",
     "pivot_scripted_share",
+    "loop_policy",
+    "loop_pushes",
 )
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
@@ -423,9 +445,10 @@ def _vertical_grasp_at(obs: Observation, rng: np.random.Generator) -> tuple[int,
 
 
 @lru_cache(maxsize=2)
-def _proposal_policy(path: str, kind: str = "grasp"):
-    """The policy of ``proposal_model``, loaded once per process: grasp trials, a
-    grasp-only policy on the module at ``path``; pre-grasp trials, the policy directory."""
+def _proposal_policy(path: str, full: bool = False):
+    """A policy loaded once per process: ``full``, the policy directory at ``path`` (both
+    modules: on-policy pushes, loop states); otherwise a grasp-only policy on the grasp
+    module at ``path`` (on-policy grasp proposals)."""
     import multiprocessing
 
     import torch
@@ -435,23 +458,74 @@ def _proposal_policy(path: str, kind: str = "grasp"):
 
     if multiprocessing.current_process().name != "MainProcess":
         torch.set_num_threads(1)  # one pool worker per core
-    if kind == "pregrasp":
+    if full:
         return PreAffordPolicy.load(path)
     return PreAffordPolicy(None, load_module(Path(path), action="grasp"))
+
+
+def _distinct_points(grasps, k: int, seen: set[int] | None = None) -> list:
+    """The first ``k`` of ``grasps`` (best first) at points not in ``seen``, one per point."""
+    seen = set() if seen is None else set(seen)
+    out = []
+    for g in grasps:
+        if len(out) == k:
+            break
+        if g.point_index not in seen:
+            seen.add(g.point_index)
+            out.append(g)
+    return out
 
 
 def proposal_grasps(model: str, obs: Observation, k: int) -> list[tuple[int, Grasp, float]]:
     """The ``k`` best grasps of the module at ``model`` on ``obs``, at distinct points:
     (point index, grasp, C2 score after the collision check), best first."""
-    out: list[tuple[int, Grasp, float]] = []
-    seen: set[int] = set()
-    for g in _proposal_policy(str(model)).grasp_proposals(obs):
-        if g.point_index not in seen:
-            seen.add(g.point_index)
-            out.append((g.point_index, g.action, g.score))
-            if len(out) == k:
-                break
-    return out
+    props = _proposal_policy(str(model)).grasp_proposals(obs)
+    return [(g.point_index, g.action, g.score) for g in _distinct_points(props, k)]
+
+
+def loop_grasps(policy, obs: Observation, k: int) -> list[tuple[str, int, Grasp, float]]:
+    """``k`` grasps of ``policy`` on ``obs``: the one its closed loop would execute (the
+    grasp choice), then its best proposals at other points, best first."""
+    props = policy.grasp_proposals(obs)
+    if not props or k < 1:
+        return []
+    chosen = policy.choose_grasp(obs, props)
+    rest = _distinct_points(props, k - 1, {chosen.point_index})
+    return [("choice", chosen.point_index, chosen.action, chosen.score)] + [
+        ("proposal", g.point_index, g.action, g.score) for g in rest
+    ]
+
+
+def _loop_state(
+    cfg: CollectConfig,
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    rng: np.random.Generator,
+) -> tuple[ObjectState, dict]:
+    """Run the closed loop of ``cfg.loop_policy`` from ``state`` for up to k ~ U{0..
+    loop_pushes} pushes, stopping where it would grasp; an unsafe push is undone and
+    ends the loop (the state where it stopped is the last safe one). Returns that state
+    and what happened on the way."""
+    policy = _proposal_policy(str(cfg.loop_policy), True)
+    budget = int(rng.integers(0, cfg.loop_pushes + 1))
+    made, c2, stop = 0, [], "drawn"
+    while True:
+        obs = policy.observe(scene, obj, state, int(rng.integers(0, 2**31 - 1)))
+        plan = policy.plan(obs)
+        c2.append(float(plan.c2_hat))
+        if plan.verdict == "grasp":
+            stop = plan.reason
+            break
+        if made >= budget:
+            break
+        act = pivot if isinstance(plan.action, Pivot) else push  # a pivot module's choice
+        after, out = act(scene, obj, state, plan.action)
+        if not out.safe:
+            stop = "unsafe"
+            break
+        state, made = after, made + 1
+    return state, {"loop_pushes": made, "loop_budget": budget, "loop_stop": stop, "loop_c2": c2}
 
 
 def sample_training_grasps(
@@ -485,6 +559,8 @@ def sample_training_grasps(
 
 
 def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
+    if cfg.loop_policy:
+        return _grasp_trial_at_loop_state(cfg, index)
     rng = trial_rng(cfg, index)
     scene, obj, meta = _draw_setup(cfg, rng)
     near = None
@@ -510,7 +586,42 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
             ("proposal", idx, g, score)
             for idx, g, score in proposal_grasps(cfg.proposal_model, obs, cfg.proposal_grasps)
         ]
-    drawn += [
+    meta.update(near=near or "", pushed=pushed, pivoted=pivoted, aligned=yaw is not None)
+    return _grasp_record(cfg, scene, obj, state, obs, rng, drawn, meta)
+
+
+def _grasp_trial_at_loop_state(cfg: CollectConfig, index: int) -> Trial:
+    """A grasp trial at a state the loop policy's closed loop reached (see loop_policy)."""
+    rng = trial_rng(cfg, index)
+    scene, obj, meta = _draw_setup(cfg, rng)
+    feature, state = place_near_random_feature(scene, obj, rng, cfg.feature_distance)
+    state, loop = _loop_state(cfg, scene, obj, state, rng)
+    obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
+    policy = _proposal_policy(str(cfg.loop_policy), True)
+    drawn = loop_grasps(policy, obs, cfg.proposal_grasps)
+    meta.update(
+        near=feature.name,
+        pushed=loop["loop_pushes"] > 0,
+        pivoted=False,
+        aligned=False,
+        **loop,
+    )
+    return _grasp_record(cfg, scene, obj, state, obs, rng, drawn, meta)
+
+
+def _grasp_record(
+    cfg: CollectConfig,
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    state: ObjectState,
+    obs: Observation,
+    rng: np.random.Generator,
+    drawn: list[tuple[str, int, Grasp, float | None]],
+    meta: dict,
+) -> Trial:
+    """Execute ``drawn`` and, to fill ``grasps_per_state``, the mixture's grasps from
+    ``state``; the trial's arrays and its meta with one record per grasp."""
+    drawn = list(drawn) + [
         (sampler, idx, g, None)
         for sampler, idx, g in sample_training_grasps(
             scene, obj, state, obs, rng, cfg, cfg.grasps_per_state - len(drawn)
@@ -538,15 +649,7 @@ def grasp_trial(cfg: CollectConfig, index: int) -> Trial:
     arrays = _obs_arrays(obs, "")
     arrays["state"] = np.asarray([*state.position, *state.quat], np.float64)
     successes = sum(g["success"] for g in grasps)
-    meta.update(
-        near=near or "",
-        pushed=pushed,
-        pivoted=pivoted,
-        aligned=yaw is not None,
-        grasps=grasps,
-        successes=successes,
-        success=successes > 0,
-    )
+    meta.update(grasps=grasps, successes=successes, success=successes > 0)
     return Trial(arrays, meta)
 
 
@@ -569,7 +672,7 @@ def _prior_pushes(
     rng: np.random.Generator,
 ) -> tuple[ObjectState, int]:
     """Up to ``cfg.prior_pushes`` of the policy's best clear pushes from ``state``."""
-    policy = _proposal_policy(str(cfg.proposal_model), cfg.kind)
+    policy = _proposal_policy(str(cfg.proposal_model), True)
     made = 0
     for _ in range(int(rng.integers(0, cfg.prior_pushes + 1))):
         obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg))
@@ -594,7 +697,7 @@ def pregrasp_trial(cfg: CollectConfig, index: int) -> Trial:
     obs = observe(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=cam)
     chosen = None
     if cfg.proposal_model:
-        policy = _proposal_policy(str(cfg.proposal_model), cfg.kind)
+        policy = _proposal_policy(str(cfg.proposal_model), True)
         explore = bool(rng.uniform() < cfg.explore_share)
         chosen = policy_push(policy, obs, explore, rng)
     preset = fitted = False
@@ -928,11 +1031,13 @@ def collect(
 
     if trials < 1 or start < 0:
         raise ValueError("--trials must be >= 1 and --start >= 0")
-    if cfg.proposal_model:
+    for model, full in ((cfg.proposal_model, cfg.kind == "pregrasp"), (cfg.loop_policy, True)):
+        if not model:
+            continue
         try:  # fail here, not in every trial (in-process trials reuse the loaded policy)
-            _proposal_policy(str(cfg.proposal_model), cfg.kind)
+            _proposal_policy(str(model), full)
         except (OSError, ValueError) as exc:
-            raise ValueError(f"proposal model {cfg.proposal_model!r}: {exc}") from exc
+            raise ValueError(f"proposal model {model!r}: {exc}") from exc
     workers = workers or os.cpu_count() or 1
     out = Path(out)
     init_dataset(out, cfg.kind, cfg.to_dict(), ADDED_DEFAULTS, sim=asdict(DEFAULT_SIM))

@@ -73,6 +73,16 @@ class PipelineConfig:
     onpolicy_pushes: int = 0
     #: Steps of that fine-tune: critic + proposal, proposal refinement, affordance.
     onpolicy_push_steps: tuple[int, int, int] = (1500, 300, 300)
+    #: Loop-state grasp trials (not in the paper; CollectConfig.loop_policy): states where
+    #: the trained policy's closed loop stops, each grasped as a grasp trial (the loop's
+    #: own grasp first), then a fine-tune of the grasp module on all grasp data; the
+    #: policy keeps the pre-grasp module trained on the first grasp module's relay labels.
+    #: 0 skips both.
+    loop_grasp_trials: int = 0
+    #: Pushes the loop makes at most before a loop-state grasp trial (CollectConfig.loop_pushes).
+    loop_pushes: int = 6
+    #: Steps of that fine-tune: critic + proposal, proposal refinement, affordance.
+    loop_grasp_steps: tuple[int, int, int] = (1500, 300, 400)
     #: Wall pivot trials (an extension, not in the paper): collected, labelled by the relay
     #: with the final grasp module and learned as the pivot module (the policy's pivot/,
     #: used by the "preafford_pivot" setting); 0: the paper's push alone.
@@ -91,6 +101,10 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.onpolicy_trials < 0 or min(self.onpolicy_steps) < 0:
             raise ValueError("PipelineConfig.onpolicy_trials and onpolicy_steps must be >= 0")
+        if self.loop_grasp_trials < 0 or min(self.loop_grasp_steps) < 0 or self.loop_pushes < 0:
+            raise ValueError(
+                "PipelineConfig.loop_grasp_trials, loop_pushes and loop_grasp_steps must be >= 0"
+            )
         if self.pivot_trials < 0 or min(self.pivot_steps) < 0:
             raise ValueError("PipelineConfig.pivot_trials and pivot_steps must be >= 0")
         if not 0.0 <= self.pivot_feature_share <= 1.0:
@@ -129,13 +143,13 @@ class PipelineConfig:
         )
 
     def onpolicy_train(self, init: Path, module: str = "grasp") -> TrainConfig:
-        """A fine-tune's TrainConfig: that module's (grasp or pregrasp), started from
-        ``init``, with its on-policy steps."""
-        base, steps = (
-            (self.grasp_train, self.onpolicy_steps)
-            if module == "grasp"
-            else (self.pregrasp_train, self.onpolicy_push_steps)
-        )
+        """A fine-tune's TrainConfig: that module's (grasp, pregrasp, or grasp_loop: the
+        grasp module on loop states), started from ``init``, with its on-policy steps."""
+        base, steps = {
+            "grasp": (self.grasp_train, self.onpolicy_steps),
+            "pregrasp": (self.pregrasp_train, self.onpolicy_push_steps),
+            "grasp_loop": (self.grasp_train, self.loop_grasp_steps),
+        }[module]
         critic, proposal, affordance = steps
         return replace(
             base,
@@ -363,6 +377,34 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             workers,
         )
         pre_run = run
+    if cfg.loop_grasp_trials:
+        looper = out / "policy_loop"  # the policy whose loop states are grasped
+        if not (looper / POLICY_FILE).exists():  # kept on resume: the same states
+            PreAffordPolicy(
+                load_module(pre_run / "module", action="push"),
+                load_module(grasp_run / "module", action="grasp"),
+            ).save(looper, meta={"pipeline": cfg.name, "stage": "before loop-state grasps"})
+        grasp_data.append(out / "data" / "grasp_loop")
+        stage(
+            "collect_grasp_loop",
+            collect,
+            replace(gcfg, loop_policy=str(looper), loop_pushes=cfg.loop_pushes),
+            grasp_data[-1],
+            cfg.loop_grasp_trials,
+            # new states, not an earlier dataset's again
+            start=cfg.grasp_trials + cfg.rounds * cfg.onpolicy_trials,
+            workers=workers,
+            progress=progress,
+        )
+        prev, grasp_run = grasp_run, out / "grasp_loop"
+        grasp_summary = stage(
+            "train_grasp_loop",
+            train_grasp,
+            list(grasp_data),
+            grasp_run,
+            cfg.onpolicy_train(prev / "module", "grasp_loop"),
+            progress,
+        )
     pivot_module, pivot_summary = None, {}
     if cfg.pivot_trials:
         vcfg = CollectConfig(
@@ -408,6 +450,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             "pregrasp_trials": cfg.pregrasp_trials,
             "fitted_pregrasp_trials": cfg.fitted_trials,
             "onpolicy_pregrasp_trials": cfg.onpolicy_pushes,
+            "loop_grasp_trials": cfg.loop_grasp_trials,
             "pivot_trials": cfg.pivot_trials,
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),
