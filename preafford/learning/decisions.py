@@ -60,9 +60,13 @@ def replay_state(job: tuple[str, int, list[str]]) -> dict:
     scene = cached_scene(m["scene"], m["scene_seed"])
     obj = cached_object(m["category"], m["shape"])
     row: dict = {"index": index, "hard": bool(obj.hard), "scene": m["scene"], "models": []}
+    views = {}  # one observation per camera: policies of one resolution share it
     for model in models:
         policy = _policy(model)
-        obs = observe(scene, obj, state, seed=OBSERVATION_SEED + index, config=policy.camera())
+        cam = policy.camera()
+        if cam not in views:
+            views[cam] = observe(scene, obj, state, seed=OBSERVATION_SEED + index, config=cam)
+        obs = views[cam]
         props = policy.grasp_proposals(obs)
         c2 = float(np.mean([g.score for g in props])) if props else 0.0
         lifted = False

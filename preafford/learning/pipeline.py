@@ -251,11 +251,24 @@ def preset(name: str, device: str = "cpu", seed: int = 0) -> PipelineConfig:
     )
 
 
+def _snapshot_policy(dest: Path, pre_run: Path, grasp_run: Path, pipeline: str, stage: str) -> None:
+    """Save the policy of two runs' modules at ``dest``, the policy an on-policy stage
+    collects with; an existing one is kept, so a resumed stage sees the same policy."""
+    from preafford.learning.checkpoint import load_module
+    from preafford.policy import POLICY_FILE, PreAffordPolicy
+
+    if not (dest / POLICY_FILE).exists():
+        PreAffordPolicy(
+            load_module(pre_run / "module", action="push"),
+            load_module(grasp_run / "module", action="grasp"),
+        ).save(dest, meta={"pipeline": pipeline, "stage": stage})
+
+
 def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: bool = True) -> dict:
     """Run (or resume) every stage into ``out``; returns the summary written to
     ``out/pipeline.json``. The policy lands in ``out/policy``."""
     from preafford.learning.checkpoint import load_module
-    from preafford.policy import POLICY_FILE, PreAffordPolicy
+    from preafford.policy import PreAffordPolicy
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -344,11 +357,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     pre_run = out / "pregrasp"
     if cfg.onpolicy_pushes:
         first = out / "policy_first"  # the policy whose pushes are collected
-        if not (first / POLICY_FILE).exists():  # kept on resume: the same proposals
-            PreAffordPolicy(
-                load_module(pre_run / "module", action="push"),
-                load_module(grasp_run / "module", action="grasp"),
-            ).save(first, meta={"pipeline": cfg.name, "stage": "before on-policy pushes"})
+        _snapshot_policy(first, pre_run, grasp_run, cfg.name, "before on-policy pushes")
         pregrasp_data.append(out / "data" / "pregrasp_onpolicy")
         stage(
             "collect_pregrasp_onpolicy",
@@ -379,11 +388,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         pre_run = run
     if cfg.loop_grasp_trials:
         looper = out / "policy_loop"  # the policy whose loop states are grasped
-        if not (looper / POLICY_FILE).exists():  # kept on resume: the same states
-            PreAffordPolicy(
-                load_module(pre_run / "module", action="push"),
-                load_module(grasp_run / "module", action="grasp"),
-            ).save(looper, meta={"pipeline": cfg.name, "stage": "before loop-state grasps"})
+        _snapshot_policy(looper, pre_run, grasp_run, cfg.name, "before loop-state grasps")
         grasp_data.append(out / "data" / "grasp_loop")
         stage(
             "collect_grasp_loop",
