@@ -86,6 +86,13 @@ FALL_MARGIN_RANGE = (-0.1, 0.2)
 #: Accepted tilts (rad) of the grasp choice's robustness test (beyond a quarter turn a
 #: tilted grasp is another grasp).
 GRASP_TILT_RANGE = (0.0, math.pi / 4)
+#: Lengths (m) of the spread pushes (PolicyConfig.fallback_directions): the collection's
+#: push length, mean and one standard deviation either side.
+FALLBACK_LENGTHS = (
+    PUSH_LENGTH_MEAN - PUSH_LENGTH_STD,
+    PUSH_LENGTH_MEAN,
+    PUSH_LENGTH_MEAN + PUSH_LENGTH_STD,
+)
 #: When the pivot is considered (PolicyConfig.pivot_rule).
 PIVOT_RULES = ("compete", "fallback")
 #: The pivot module's directory in a policy directory (optional).
@@ -157,6 +164,12 @@ class PolicyConfig:
     #: grasping (not in the paper; 0: grasp at once). Only the settings whose contact
     #: comes from A1 widen; the centre-point and random-direction baselines keep theirs.
     wider_points: int = 0
+    #: Then also score pushes in this many evenly spread directions (at each of
+    #: FALLBACK_LENGTHS) at the top n1 points by C1 (not in the paper; 0: off): P1's
+    #: proposals point where its training pushes succeeded, towards the feature, and at a
+    #: wall or a slot's lip all of them may be screened hazardous where a push along the
+    #: feature is clear (measured with the jam and drop checks, README, Evaluation).
+    fallback_directions: int = 0
     #: Also score P1's pushes at the object's centre point (the centre-point baseline's
     #: contact) next to the top n1 points by A1 (not in the paper).
     centre_contact: bool = False
@@ -164,6 +177,13 @@ class PolicyConfig:
     #: lands less than this inside the support seen around it
     #: (preafford.sim.screen.SUPPORT_MARGIN, where its calibration is written down).
     fall_margin: float = SUPPORT_MARGIN
+    #: The screen also passes over pushes that carry the object off the support at its own
+    #: level into a pit seen beside it (a slot narrower objects drop into; the hazard
+    #: "drops", preafford.sim.screen.drop_beyond; not in the paper).
+    drop_screen: bool = True
+    #: The screen also passes over pushes that press the object against a wall seen in
+    #: its way (the hazard "jams", preafford.sim.screen.jam_shift; not in the paper).
+    jam_screen: bool = True
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -201,6 +221,10 @@ class PolicyConfig:
             )
         if self.wider_points < 0:
             raise ValueError("PolicyConfig.wider_points must be >= 0 (0: no wider search)")
+        if self.fallback_directions < 0:
+            raise ValueError(
+                "PolicyConfig.fallback_directions must be >= 0 (0: no spread directions)"
+            )
         if self.min_push_gain is not None and not math.isfinite(self.min_push_gain):
             raise ValueError(
                 f"PolicyConfig.min_push_gain must be a finite number or None, "
@@ -672,6 +696,24 @@ class PreAffordPolicy:
         scores = self.grasp_module.critic(enc.f_grasp[0, ti], enc.xyz[0, ti], actions)
         return self._collision_checked(obs, idx, np.asarray(euler), scores.cpu().numpy())
 
+    @torch.no_grad()
+    def score_pushes(self, obs: Observation, point_indices, displacements) -> np.ndarray:
+        """C1 of given pushes: ``point_indices`` (K,) object points, ``displacements``
+        (K, J, 2) world horizontal displacements (m) -> (K, J) scores."""
+        if self.pregrasp is None:
+            raise ValueError("this policy has no pre-grasp module: it cannot score pushes")
+        enc = self.encode(obs)
+        idx = np.atleast_1d(np.asarray(point_indices, np.int64))
+        values = torch.as_tensor(np.asarray(displacements, np.float32), device=self.device)
+        k, j = values.shape[:2]
+        flat = values.reshape(-1, 2)
+        if enc.turn:  # into the network frame
+            flat = rotate_actions("push", flat, torch.full((k * j,), enc.turn, device=self.device))
+        space = self.pregrasp.action_space
+        actions = space.encode(flat).reshape(k, j, space.dim)
+        ti = torch.as_tensor(idx, device=self.device)
+        return self.pregrasp.critic(enc.f_pre[0, ti], enc.xyz[0, ti], actions).cpu().numpy()
+
     def _collision_checked(
         self, obs: Observation, idx: np.ndarray, euler: np.ndarray, scores: np.ndarray
     ) -> np.ndarray:
@@ -763,6 +805,8 @@ class PreAffordPolicy:
             contact,
             displacement,
             support_margin=self.config.fall_margin,
+            drop_check=self.config.drop_screen,
+            jam_check=self.config.jam_screen,
         )
 
     def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:
@@ -789,13 +833,35 @@ class PreAffordPolicy:
 
     def wider_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         """The next ``wider_points`` points by A1 after the top n1, m1 proposals each,
-        best by C1 first (see PolicyConfig.wider_points)."""
+        then (PolicyConfig.fallback_directions) pushes in evenly spread directions at the
+        top n1 points, best by C1 first (see PolicyConfig.wider_points)."""
         n1, more = self.config.pregrasp_points, self.config.wider_points
-        if not more:
-            return []
-        return self.push_proposals_at(
-            obs, self._top_object_points(maps.pregrasp, obs, n1 + more)[n1:]
+        out = []
+        if more:
+            out = self.push_proposals_at(
+                obs, self._top_object_points(maps.pregrasp, obs, n1 + more)[n1:]
+            )
+        if self.config.fallback_directions:
+            out += self.spread_pushes(obs, self._top_object_points(maps.pregrasp, obs, n1))
+        return sorted(out, key=lambda q: -q.score)
+
+    def spread_pushes(self, obs: Observation, point_indices) -> list[ScoredPush]:
+        """At each point, pushes in ``fallback_directions`` evenly spread directions at
+        each of FALLBACK_LENGTHS, scored by C1, best first."""
+        n = self.config.fallback_directions
+        turns = np.arange(n) * (2 * math.pi / n)
+        disp = np.array(
+            [(r * math.cos(a), r * math.sin(a)) for a in turns for r in FALLBACK_LENGTHS]
         )
+        idx = np.atleast_1d(np.asarray(point_indices, np.int64))
+        scores = self.score_pushes(obs, idx, np.broadcast_to(disp, (len(idx), *disp.shape)))
+        pts = obs.points
+        out = [
+            ScoredPush(int(i), tuple(map(float, pts[i])), tuple(map(float, d)), float(sc))
+            for i, row in zip(idx, scores, strict=True)
+            for d, sc in zip(disp, row, strict=True)
+        ]
+        return sorted(out, key=lambda q: -q.score)
 
     # ------------------------------------------------------------------ closed loop
     closed_loop = True

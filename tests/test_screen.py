@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from test_sim import resting, slab
+from test_sim import resting, slab, tilt_deg
 
 from preafford.geometry import make_scene
 from preafford.sim import Push, observe, push
@@ -116,6 +116,39 @@ def test_push_starting_behind_the_wall_face_is_caught(wall):
     assert not out.safe
 
 
+def test_push_that_presses_the_object_against_the_wall_is_caught(wall):
+    """Carried into the wall, the slab stops against its face and stays flat there (the
+    state from which every push starts in or runs into the wall, test above)."""
+    f = wall.feature("wall")
+    a = np.asarray(f.approach)
+    obj = slab(3)
+    centre = np.asarray(f.entry[:2]) - a * (obj.extents[0] / 2 + 0.06)
+    state = resting(obj, x=centre[0], y=centre[1])
+    action = _rear_push(wall, obj, state, a, 0.10)
+    obs = observe(wall, obj, state, 0)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    assert push_hazard(*args) == "jams"
+    assert push_hazard(*args, jam_check=False) == ""
+    _, out = push(wall, obj, state, action)
+    front = (np.asarray(out.state_after.position[:2]) - f.entry[:2]) @ a + obj.extents[0] / 2
+    assert front == pytest.approx(0.0, abs=0.01)  # against the wall's face
+    assert tilt_deg(out.state_after) < 5.0  # flat: it did not tip up
+
+
+def test_a_push_up_the_ramp_is_not_called_a_jam():
+    """The ramp's foot rises from the table: the slab rides up it, so the jam check lets
+    the push pass (the gripper stops short of the plank)."""
+    scene = make_scene("slope", seed=0, yaw=0.0)
+    obj = slab(1)
+    foot = scene.feature("slope").entry
+    state = resting(obj, x=foot[0] - 0.02 - obj.extents[0] / 2)
+    action = _rear_push(scene, obj, state, (1, 0), 0.02 + 0.35 * obj.extents[0])
+    hazard, out = _screen_and_run(scene, obj, state, action)
+    assert hazard == ""
+    assert out.safe
+    assert out.state_after.position[2] > state.position[2] + 0.01  # up the ramp
+
+
 def test_a_wall_seen_only_above_the_gripper_is_taken_as_solid_below(wall):
     """The object hides a wall's foot from the camera; what is seen of it higher up still
     stands in the gripper's way (the screen's height-field reading of the scene)."""
@@ -149,6 +182,77 @@ def test_a_wall_seen_only_above_the_gripper_is_taken_as_solid_below(wall):
     assert not out.safe
 
 
+@pytest.fixture(scope="module")
+def slot():
+    return make_scene("slot", seed=0, yaw=0.0)
+
+
+def _box(length: float, width: float, name: str):
+    import trimesh
+
+    from preafford.geometry.objects import object_from_parts
+
+    parts = [trimesh.creation.box((length, width, 0.008))]
+    return object_from_parts(parts, category="phone", name=name, density=2300.0, hard=True)
+
+
+def _across_the_lip(slot, obj, past: float):
+    """A state 0.03 m before the slot's near lip and a push across it that carries the
+    object's centre ``past`` metres beyond the lip."""
+    lip = slot.feature("slot").entry[0]
+    state = resting(obj, x=lip - 0.03 - obj.extents[0] / 2)
+    length = 0.03 + obj.extents[0] / 2 + past
+    return state, _rear_push(slot, obj, state, (1, 0), length)
+
+
+def test_push_that_drops_a_short_object_into_the_slot_is_caught(slot):
+    """The slot (0.17 m wide here) swallows a phone-sized box carried over it; the fall
+    check's convex hull spans the slot from lip to lip, so only the level check sees it."""
+    obj = _box(0.13, 0.07, "short")
+    state, action = _across_the_lip(slot, obj, past=0.07)
+    obs = observe(slot, obj, state, 0)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    assert push_hazard(*args) == "drops"
+    assert push_hazard(*args, drop_check=False) == ""
+    _, out = push(slot, obj, state, action)
+    assert out.state_after.position[2] < state.position[2] - 0.05  # in the slot
+
+
+def test_object_that_bridges_the_slot_is_not_called_a_drop(slot):
+    """A box long enough to reach the far lip before its centre passes the near one (half
+    its length longer than the slot is wide), carried to the slot's middle, rests on both
+    lips."""
+    width = slot.feature("slot").region.half_size[0] * 2
+    obj = _box(2 * width + 0.06, 0.12, "long")
+    state, action = _across_the_lip(slot, obj, past=width / 2)
+    hazard, out = _screen_and_run(slot, obj, state, action)
+    assert hazard == ""
+    assert out.safe
+    assert out.state_after.position[2] == pytest.approx(state.position[2], abs=0.01)
+
+
+def test_box_that_tips_in_on_the_way_across_is_a_drop(slot):
+    """Longer than the slot is wide but not twice: its front end still hangs over the slot
+    when its centre passes the near lip, so it tips in on the way to a bridging pose."""
+    width = slot.feature("slot").region.half_size[0] * 2
+    obj = _box(width + 0.12, 0.12, "medium")
+    state, action = _across_the_lip(slot, obj, past=width / 2)
+    hazard, out = _screen_and_run(slot, obj, state, action)
+    assert hazard == "drops"
+    assert out.state_after.position[2] < state.position[2] - 0.015  # tipped into the slot
+
+
+def test_short_push_before_the_lip_is_not_called_a_drop(slot):
+    """A short object pushed to just short of the lip stays on the table; the pit seen
+    beside it does not make every push near the slot a drop."""
+    obj = _box(0.13, 0.07, "short")
+    state, action = _across_the_lip(slot, obj, past=-0.045 - obj.extents[0] / 2)
+    hazard, out = _screen_and_run(slot, obj, state, action)
+    assert hazard == ""
+    assert out.safe
+    assert out.state_after.position[2] == pytest.approx(state.position[2], abs=0.01)
+
+
 def test_solid_below_copies_each_point_down_to_the_floor():
     from preafford.sim.screen import solid_below
 
@@ -169,4 +273,4 @@ def test_screen_rejects_degenerate_input():
         push_hazard(pts, np.ones(4, bool), (0, 0, 0), (0.0, 0.0))
     with pytest.raises(ValueError, match="non-zero displacement"):
         push_hazard(pts, np.ones(4, bool), (0, 0, 0), (math.nan, 0.0))
-    assert "falls" in HAZARDS
+    assert {"falls", "drops", "jams"} <= set(HAZARDS)

@@ -22,6 +22,7 @@ from preafford.learning.train import (
     train_pregrasp,
 )
 from preafford.policy import (
+    FALLBACK_LENGTHS,
     PIVOT_SETTING,
     SETTINGS,
     STOP_REASONS,
@@ -540,6 +541,34 @@ def test_policy_from_trained_modules_plans_and_runs_every_setting(
     )
     with pytest.raises(ValueError, match="wider_points must be >= 0"):
         PolicyConfig(wider_points=-1)
+    # fallback_directions: with P1's pushes all hazardous, pushes in spread directions at
+    # the top n1 points are scored by C1 and the best clear one is made. Here only spread
+    # lengths pointing away from P1's best direction are clear.
+    monkeypatch.undo()
+    first = never.plan(obs).push_proposals[0]
+    ahead = np.asarray(first.displacement) / np.linalg.norm(first.displacement)
+
+    def spread_away(pts, obj, c, d, **k):
+        spread_length = min(abs(np.linalg.norm(d) - r) for r in FALLBACK_LENGTHS) < 1e-6
+        return "" if spread_length and np.dot(d, ahead) <= 0 else "jams"
+
+    monkeypatch.setattr(policy_module, "push_hazard", spread_away)
+    assert never.plan(obs).reason == "all_unsafe"  # fallback_directions 0: grasp at once
+    spread = never.with_config(fallback_directions=8)
+    planned = spread.plan(obs)
+    chosen = planned.push_proposals[0]
+    assert planned.verdict == "pregrasp" and chosen.hazard == ""
+    assert np.dot(chosen.displacement, ahead) <= 0
+    assert planned.action == chosen.action
+    length = float(np.linalg.norm(chosen.displacement))
+    assert min(abs(length - r) for r in FALLBACK_LENGTHS) < 1e-6
+    # Its score is C1's for that push (score_pushes), the same as for P1's own proposals.
+    again = spread.score_pushes(obs, [chosen.point_index], [[chosen.displacement]])
+    assert again[0, 0] == pytest.approx(chosen.score, abs=1e-5)
+    own = never.score_pushes(obs, [first.point_index], [[first.displacement]])
+    assert own[0, 0] == pytest.approx(first.score, abs=1e-5)
+    with pytest.raises(ValueError, match="fallback_directions must be >= 0"):
+        PolicyConfig(fallback_directions=-2)
 
 
 def test_examples_with_different_action_counts_batch_with_a_mask():

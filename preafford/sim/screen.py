@@ -4,7 +4,7 @@ paper; off-switch ``PolicyConfig.push_screen``), and which grasps would sweep th
 gripper through what is seen (:func:`grasp_hits`, ``PolicyConfig.collision_check``).
 
 A push (eq. 1) lowers the closed, fingers-down gripper behind the contact point, slides it
-horizontally until it meets the object and then ``|dx|`` further, and lifts it. Three
+horizontally until it meets the object and then ``|dx|`` further, and lifts it. Five
 things seen in the points make it unsafe, and each is checked:
 
 - ``"start_collides"``: the gripper's volume while it is lowered onto its start pose holds
@@ -14,6 +14,18 @@ things seen in the points make it unsafe, and each is checked:
 - ``"falls"``: the object's centroid, carried ``|dx|`` along the push, lands less than
   SUPPORT_MARGIN inside the support seen around it (the 2-D convex hull of the observed
   scene points near the object's height): pushed past an edge, the object tips off.
+- ``"drops"`` (``drop_check``): a pit is seen beside the object (scene points more than
+  LEVEL_DROP but less than SUPPORT_DROP below its lowest point: a slot's floor and
+  walls, not the floor past a table's edge), and on the way the carried centroid comes
+  within SUPPORT_MARGIN of where the carried object leaves the support at its own level
+  (:func:`drop_beyond`): an object shorter than a slot is wide drops in, where no grasp
+  reaches it. The convex hull of ``"falls"`` spans a slot from lip to lip, so it cannot
+  see this; an object long enough to bridge the slot keeps support on both lips.
+- ``"jams"`` (``jam_check``): on the way, the carried object first meets seen scene
+  points more than RIDE_STEP above its lowest point (:func:`jam_shift`): a wall's face,
+  not a ramp's foot, which it rides up. The gripper then presses it against what it
+  met, and a flat object so pressed is stuck: it does not tip up (README, Scenes), and
+  every later push starts in or runs into the wall.
 
 The gripper is taken as its bounding boxes (:func:`preafford.sim.gripper.swept_hits`), and
 the object is assumed to travel with the gripper after contact; both err towards calling a
@@ -31,7 +43,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, SimConfig
@@ -70,12 +82,34 @@ CLEARANCE = 0.02
 #: Horizontal reach (m) of the gripper around its origin: only scene points this close to
 #: a push's start or sliding path can be hit.
 PUSH_REACH = 0.15 + CLEARANCE
-HAZARDS = ("start_collides", "path_collides", "falls")
+#: Scene points more than this (m) below the object's lowest observed point are not
+#: support at its level (a slot's floor 0.10-0.14 m down, its walls): a flat object
+#: resting on the table is at most ~0.01 m above the surface seen around it.
+LEVEL_DROP = 0.03
+#: The drop check follows the carried object every DROP_STEP (m) along the push, on at
+#: most about DROP_POINTS of its observed points (its outline is what matters).
+DROP_STEP = 0.02
+DROP_POINTS = 256
+#: ... in this many horizontal directions (a slot's lip may lie at any angle to the push).
+DROP_AXES = 16
+#: Scene points up to this (m) above the object's lowest point are met and ridden over (a
+#: ramp's foot, sunk into the table, rises from 0 here); a face the object first meets
+#: higher than this stops it (a wall).
+RIDE_STEP = 0.03
+#: The carried object meets a scene point within this (m) of one of its own points,
+#: about the spacing of the observed points.
+MEET_RADIUS = 0.015
+#: ... when it lies within this cosine of the push's direction (45 degrees): an object
+#: slides along a wall it meets at a glancing angle.
+AHEAD_COS = math.cos(math.pi / 4)
+HAZARDS = ("start_collides", "path_collides", "falls", "drops", "jams")
 #: Each hazard in words (for the explorer and reports).
 HAZARD_TEXT = {
     "start_collides": "the gripper would start in, or land on, what is seen",
     "path_collides": "the gripper's path runs into the scene",
     "falls": "the object would be carried past the support seen under it",
+    "drops": "the object would be carried off its level into a pit seen beside it",
+    "jams": "the object would be pressed against a wall seen in its way",
 }
 
 
@@ -119,6 +153,89 @@ def beyond_support(
         return -math.inf
     # Hull facets: normal . x + offset <= 0 inside; the distance outside is the max.
     return float(np.max(hull.equations[:, :2] @ target + hull.equations[:, 2]))
+
+
+def drop_beyond(
+    scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
+) -> float:
+    """How far (m) the object's centroid, carried along the unit vector ``u`` (xy) up to
+    ``length``, comes past the support at the object's level, at worst along the way
+    (< 0: always that far short of it; -inf: no pit seen near the path, or nothing to
+    tell). In each of DROP_AXES horizontal directions (one along ``u``) in which part
+    of the carried object reaches past the carried points held by support, the centroid
+    must stay short of the farthest held one; where the object ends on support, its own
+    outline is no limit. Along the way, because an object too short to reach a slot's far
+    lip before its centroid passes the near one tips in on the way. The ground under the
+    object is hidden by it, so each carried point takes the level of the nearest seen
+    scene point; where that reading puts the resting centroid past the support, the
+    support reaches at least that much farther under the object, and every carried pose
+    is read with that correction."""
+    bottom = float(obj_points[:, 2].min())
+    centre = obj_points[:, :2].mean(axis=0)
+    reach = SUPPORT_RADIUS + length
+    near = scene_points[
+        (np.linalg.norm(scene_points[:, :2] - centre, axis=1) < reach)
+        & (scene_points[:, 2] > bottom - SUPPORT_DROP)  # the floor past an edge: "falls"
+    ]
+    level = near[:, 2] >= bottom - LEVEL_DROP
+    if level.all() or level.sum() < MIN_SUPPORT_POINTS:
+        return -math.inf
+    outline = obj_points[:: max(1, len(obj_points) // DROP_POINTS), :2] - centre
+    shifts = np.linspace(0.0, length, max(2, math.ceil(length / DROP_STEP) + 1))
+    carried = outline[None] + shifts[:, None, None] * u[:2]  # relative to the start centre
+    nearest = cKDTree(near[:, :2] - centre).query(carried.reshape(-1, 2))[1]
+    held = level[nearest].reshape(carried.shape[:2])
+    turn = math.atan2(u[1], u[0]) + np.arange(DROP_AXES) * (2 * math.pi / DROP_AXES)
+    axes = np.stack([np.cos(turn), np.sin(turn)], axis=1)  # the first along u
+    worst = -math.inf
+    # Where the reading puts the resting centroid past the support, the hidden support
+    # reaches at least that much farther: read every later pose with that correction.
+    at_rest = np.zeros(len(axes))
+    for k, shift in enumerate(shifts):
+        if held[k].all():
+            continue
+        if not held[k].any():
+            if k == 0:
+                return -math.inf
+            return math.inf
+        reach_all = (carried[k] @ axes.T).max(axis=0)  # the object's extent per axis
+        reach_held = (carried[k][held[k]] @ axes.T).max(axis=0)  # the support's
+        past = reach_all > reach_held + DROP_STEP  # the object reaches past its support
+        beyond = axes @ (u[:2] * shift) - reach_held
+        if k == 0:
+            at_rest = np.where(past, np.maximum(beyond, 0.0), 0.0)
+        if past.any():
+            worst = max(worst, float(np.max((beyond - at_rest)[past])))
+    return worst
+
+
+def jam_shift(
+    scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
+) -> float:
+    """How far (m) the object, carried along the unit vector ``u`` (xy), travels before it
+    first meets seen scene points above its level ahead of it, if what it meets first
+    rises more than RIDE_STEP above its lowest point (a wall); inf when it meets nothing
+    or only what it rides up (a ramp's foot) within ``length``."""
+    bottom = float(obj_points[:, 2].min())
+    above = scene_points[scene_points[:, 2] > bottom + SUPPORT_RISE]
+    outline = obj_points[:: max(1, len(obj_points) // DROP_POINTS), :2]
+    if not len(above):
+        return math.inf
+    tree = cKDTree(above[:, :2])
+    for shift in np.linspace(0.0, length, max(2, math.ceil(length / DROP_STEP) + 1)):
+        carried = outline + u[:2] * shift
+        met = tree.query_ball_point(carried, MEET_RADIUS)
+        own = np.repeat(np.arange(len(carried)), [len(m) for m in met])
+        if not len(own):
+            continue
+        hit = np.concatenate([np.asarray(m, dtype=np.int64) for m in met])
+        # Only what lies ahead stops the object: a wall it already touches behind it, or
+        # slides along beside it, does not.
+        gap = above[hit, :2] - carried[own]
+        hit = hit[gap @ u[:2] > AHEAD_COS * np.linalg.norm(gap, axis=1)]
+        if len(hit):
+            return float(shift) if above[hit, 2].max() > bottom + RIDE_STEP else math.inf
+    return math.inf
 
 
 def _approach_hazard(
@@ -193,10 +310,13 @@ def push_hazard(
     displacement,
     cfg: SimConfig = DEFAULT_SIM,
     support_margin: float = SUPPORT_MARGIN,
+    drop_check: bool = True,
+    jam_check: bool = True,
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
-    land (see SUPPORT_MARGIN)."""
+    land (see SUPPORT_MARGIN); ``drop_check`` / ``jam_check`` False skip ``"drops"`` /
+    ``"jams"``."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
@@ -210,6 +330,10 @@ def push_hazard(
     bottom = float(obj[:, 2].min())
     if len(scene) and beyond_support(scene, bottom, centre, target) > -support_margin:
         return "falls"
+    if drop_check and len(scene) and drop_beyond(scene, obj, u, length) > -support_margin:
+        return "drops"
+    if jam_check and len(scene) and jam_shift(scene, obj, u, length) < length:
+        return "jams"
     return ""
 
 
