@@ -683,36 +683,36 @@ class PreAffordPolicy:
         """C2 of given grasps: ``point_indices`` (K,) object points, ``euler`` (K, J, 3)
         world xyz Euler angles -> (K, J) scores, 0 where the collision check (when on)
         finds observed points in the gripper's approach."""
-        enc = self.encode(obs)
         idx = np.atleast_1d(np.asarray(point_indices, np.int64))
-        values = torch.as_tensor(np.asarray(euler, np.float32), device=self.device)
-        k, j = values.shape[:2]
-        flat = values.reshape(-1, 3)
-        if enc.turn:  # into the network frame
-            flat = rotate_actions("grasp", flat, torch.full((k * j,), enc.turn, device=self.device))
-        space = self.grasp_module.action_space
-        actions = space.encode(flat).reshape(k, j, space.dim)
-        ti = torch.as_tensor(idx, device=self.device)
-        scores = self.grasp_module.critic(enc.f_grasp[0, ti], enc.xyz[0, ti], actions)
-        return self._collision_checked(obs, idx, np.asarray(euler), scores.cpu().numpy())
+        scores = self._critic_at(obs, self.grasp_module, self.encode(obs).f_grasp, idx, euler)
+        return self._collision_checked(obs, idx, np.asarray(euler), scores)
 
-    @torch.no_grad()
     def score_pushes(self, obs: Observation, point_indices, displacements) -> np.ndarray:
         """C1 of given pushes: ``point_indices`` (K,) object points, ``displacements``
         (K, J, 2) world horizontal displacements (m) -> (K, J) scores."""
         if self.pregrasp is None:
             raise ValueError("this policy has no pre-grasp module: it cannot score pushes")
-        enc = self.encode(obs)
         idx = np.atleast_1d(np.asarray(point_indices, np.int64))
-        values = torch.as_tensor(np.asarray(displacements, np.float32), device=self.device)
-        k, j = values.shape[:2]
-        flat = values.reshape(-1, 2)
+        return self._critic_at(obs, self.pregrasp, self.encode(obs).f_pre, idx, displacements)
+
+    @torch.no_grad()
+    def _critic_at(
+        self, obs: Observation, module: Module, features: torch.Tensor, idx: np.ndarray, values
+    ) -> np.ndarray:
+        """``module``'s C of given world-frame interface actions ``values`` (K, J, d) at the
+        object points ``idx`` (K,) -> (K, J) scores."""
+        enc = self.encode(obs)
+        vals = torch.as_tensor(np.asarray(values, np.float32), device=self.device)
+        k, j = vals.shape[:2]
+        space = module.action_space
+        flat = vals.reshape(-1, space.interface_dim)
         if enc.turn:  # into the network frame
-            flat = rotate_actions("push", flat, torch.full((k * j,), enc.turn, device=self.device))
-        space = self.pregrasp.action_space
+            flat = rotate_actions(
+                space.name, flat, torch.full((k * j,), enc.turn, device=self.device)
+            )
         actions = space.encode(flat).reshape(k, j, space.dim)
         ti = torch.as_tensor(idx, device=self.device)
-        return self.pregrasp.critic(enc.f_pre[0, ti], enc.xyz[0, ti], actions).cpu().numpy()
+        return module.critic(features[0, ti], enc.xyz[0, ti], actions).cpu().numpy()
 
     def _collision_checked(
         self, obs: Observation, idx: np.ndarray, euler: np.ndarray, scores: np.ndarray

@@ -155,6 +155,13 @@ def beyond_support(
     return float(np.max(hull.equations[:, :2] @ target + hull.equations[:, 2]))
 
 
+def _carry_steps(obj_points: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
+    """The object's outline (about DROP_POINTS of its observed points, xy) and the shifts
+    (m, every DROP_STEP from 0 to ``length``) at which the drop and jam checks follow it."""
+    outline = obj_points[:: max(1, len(obj_points) // DROP_POINTS), :2]
+    return outline, np.linspace(0.0, length, max(2, math.ceil(length / DROP_STEP) + 1))
+
+
 def drop_beyond(
     scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
 ) -> float:
@@ -180,9 +187,8 @@ def drop_beyond(
     level = near[:, 2] >= bottom - LEVEL_DROP
     if level.all() or level.sum() < MIN_SUPPORT_POINTS:
         return -math.inf
-    outline = obj_points[:: max(1, len(obj_points) // DROP_POINTS), :2] - centre
-    shifts = np.linspace(0.0, length, max(2, math.ceil(length / DROP_STEP) + 1))
-    carried = outline[None] + shifts[:, None, None] * u[:2]  # relative to the start centre
+    outline, shifts = _carry_steps(obj_points, length)
+    carried = outline[None] - centre + shifts[:, None, None] * u[:2]  # about the start centre
     nearest = cKDTree(near[:, :2] - centre).query(carried.reshape(-1, 2))[1]
     held = level[nearest].reshape(carried.shape[:2])
     turn = math.atan2(u[1], u[0]) + np.arange(DROP_AXES) * (2 * math.pi / DROP_AXES)
@@ -194,10 +200,8 @@ def drop_beyond(
     for k, shift in enumerate(shifts):
         if held[k].all():
             continue
-        if not held[k].any():
-            if k == 0:
-                return -math.inf
-            return math.inf
+        if not held[k].any():  # at rest: the reading is wrong here; later: it drops
+            return -math.inf if k == 0 else math.inf
         reach_all = (carried[k] @ axes.T).max(axis=0)  # the object's extent per axis
         reach_held = (carried[k][held[k]] @ axes.T).max(axis=0)  # the support's
         past = reach_all > reach_held + DROP_STEP  # the object reaches past its support
@@ -218,11 +222,11 @@ def jam_shift(
     or only what it rides up (a ramp's foot) within ``length``."""
     bottom = float(obj_points[:, 2].min())
     above = scene_points[scene_points[:, 2] > bottom + SUPPORT_RISE]
-    outline = obj_points[:: max(1, len(obj_points) // DROP_POINTS), :2]
     if not len(above):
         return math.inf
+    outline, shifts = _carry_steps(obj_points, length)
     tree = cKDTree(above[:, :2])
-    for shift in np.linspace(0.0, length, max(2, math.ceil(length / DROP_STEP) + 1)):
+    for shift in shifts:
         carried = outline + u[:2] * shift
         met = tree.query_ball_point(carried, MEET_RADIUS)
         own = np.repeat(np.arange(len(carried)), [len(m) for m in met])
