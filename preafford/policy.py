@@ -65,7 +65,13 @@ from preafford.sim.sampling import (
     PUSH_LENGTH_STD,
     observed_pivot_point,
 )
-from preafford.sim.screen import SUPPORT_MARGIN, grasp_hits, pivot_hazard, push_hazard
+from preafford.sim.screen import (
+    DROP_MARGIN,
+    SUPPORT_MARGIN,
+    grasp_hits,
+    pivot_hazard,
+    push_hazard,
+)
 
 #: Where the shipped default model lives (package data).
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "default"
@@ -181,6 +187,9 @@ class PolicyConfig:
     #: level into a pit seen beside it (a slot narrower objects drop into; the hazard
     #: "drops", preafford.sim.screen.drop_beyond; not in the paper).
     drop_screen: bool = True
+    #: The drop check's margin (m): the carried centroid must stay this far short of a
+    #: pit's lip (preafford.sim.screen.DROP_MARGIN, where its choice is written down).
+    drop_margin: float = DROP_MARGIN
     #: The screen also passes over pushes that press the object against a wall seen in
     #: its way (the hazard "jams", preafford.sim.screen.jam_shift; not in the paper).
     jam_screen: bool = True
@@ -210,11 +219,12 @@ class PolicyConfig:
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
         lo, hi = FALL_MARGIN_RANGE
-        if not (math.isfinite(self.fall_margin) and lo <= self.fall_margin <= hi):
-            raise ValueError(
-                f"PolicyConfig.fall_margin must be a distance in metres in [{lo}, {hi}], "
-                f"got {self.fall_margin}"
-            )
+        for name in ("fall_margin", "drop_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(
+                    f"PolicyConfig.{name} must be a distance in metres in [{lo}, {hi}], got {value}"
+                )
         if self.pivot_rule not in PIVOT_RULES:
             raise ValueError(
                 f"PolicyConfig.pivot_rule must be one of {PIVOT_RULES}, got {self.pivot_rule!r}"
@@ -807,6 +817,7 @@ class PreAffordPolicy:
             support_margin=self.config.fall_margin,
             drop_check=self.config.drop_screen,
             jam_check=self.config.jam_screen,
+            drop_margin=self.config.drop_margin,
         )
 
     def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:

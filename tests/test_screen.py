@@ -253,6 +253,67 @@ def test_short_push_before_the_lip_is_not_called_a_drop(slot):
     assert out.state_after.position[2] == pytest.approx(state.position[2], abs=0.01)
 
 
+def test_object_resting_over_the_lip_can_be_pushed_back_but_not_further(slot):
+    """A box already hanging 0.045 m over the slot's lip rests there: the drop check takes
+    that pose as supported, so pushing it back is clear (before, every push of an object
+    resting within the margin of the lip read as a drop, away from the slot too, and the
+    closed loop gave up), while pushing it on still drops it in."""
+    obj = _box(0.13, 0.07, "short")
+    lip = slot.feature("slot").entry[0]
+    state = resting(obj, x=lip - 0.02)
+    back = _rear_push(slot, obj, state, (-1, 0), 0.10)
+    hazard, out = _screen_and_run(slot, obj, state, back)
+    assert hazard == ""
+    assert out.safe
+    assert out.state_after.position[2] == pytest.approx(state.position[2], abs=0.01)
+    on = _rear_push(slot, obj, state, (1, 0), 0.06)
+    hazard, out = _screen_and_run(slot, obj, state, on)
+    assert hazard == "drops"
+    assert out.state_after.position[2] < state.position[2] - 0.05
+
+
+def test_object_covering_a_table_corner_can_be_pushed_back_but_not_off(edge):
+    """A plate over a table corner hides the table under it, so its resting centroid reads
+    outside the support seen around it; the fall check takes the resting pose as
+    supported: a push back onto the table is clear, one over the corner is a fall."""
+    from preafford.sim.screen import beyond_support
+
+    table = next(b for b in edge.boxes if b.role == "table")
+    corner = np.asarray(table.center[:2]) + np.asarray(table.half_size[:2])
+    obj = _box(0.25, 0.25, "plate")
+    state = resting(obj, x=corner[0] - 0.08, y=corner[1] - 0.08)
+    obs = observe(edge, obj, state, 0)
+    held = obs.points[obs.is_object]
+    centre = held[:, :2].mean(axis=0)
+    scene = obs.points[~obs.is_object]
+    assert beyond_support(scene, held[:, 2].min(), centre, centre) > 0.0
+    hazard, out = _screen_and_run(edge, obj, state, _rear_push(edge, obj, state, (-1, 0), 0.06))
+    assert hazard == ""
+    assert out.safe
+    hazard, out = _screen_and_run(edge, obj, state, _rear_push(edge, obj, state, (1, 1), 0.15))
+    assert hazard == "falls"
+    assert out.flags.fell_off
+
+
+def test_the_drop_margin_moves_the_verdict_on_the_same_push(slot):
+    """A short box carried to 0.03 m short of the lip is a drop at the default margin
+    (0.04 m: the policy's pushes 0.02-0.03 m short tipped in) and clear at 0.02 m;
+    PolicyConfig refuses a margin that is not a plausible distance."""
+    from preafford.policy import PolicyConfig
+    from preafford.sim.screen import DROP_MARGIN
+
+    obj = _box(0.13, 0.07, "short")
+    state, action = _across_the_lip(slot, obj, past=-0.03)
+    obs = observe(slot, obj, state, 0)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    assert DROP_MARGIN == pytest.approx(0.04)
+    assert push_hazard(*args) == "drops"
+    assert push_hazard(*args, drop_margin=0.02) == ""
+    assert PolicyConfig().drop_margin == DROP_MARGIN
+    with pytest.raises(ValueError, match="drop_margin must be a distance in metres"):
+        PolicyConfig(drop_margin=float("inf"))
+
+
 def test_solid_below_copies_each_point_down_to_the_floor():
     from preafford.sim.screen import solid_below
 

@@ -13,11 +13,13 @@ things seen in the points make it unsafe, and each is checked:
   would press a wall, a ramp or a step: the collision the primitive flags);
 - ``"falls"``: the object's centroid, carried ``|dx|`` along the push, lands less than
   SUPPORT_MARGIN inside the support seen around it (the 2-D convex hull of the observed
-  scene points near the object's height): pushed past an edge, the object tips off.
+  scene points near the object's height, holding a disc of that radius around where
+  the centroid rests: it rests there, on support the object hides): pushed past an
+  edge, the object tips off.
 - ``"drops"`` (``drop_check``): a pit is seen beside the object (scene points more than
   LEVEL_DROP but less than SUPPORT_DROP below its lowest point: a slot's floor and
   walls, not the floor past a table's edge), and on the way the carried centroid comes
-  within SUPPORT_MARGIN of where the carried object leaves the support at its own level
+  within DROP_MARGIN of where the carried object leaves the support at its own level
   (:func:`drop_beyond`): an object shorter than a slot is wide drops in, where no grasp
   reaches it. The convex hull of ``"falls"`` spans a slot from lip to lip, so it cannot
   see this; an object long enough to bridge the slot keeps support on both lips.
@@ -66,6 +68,14 @@ SUPPORT_RISE = 0.02
 #: +0.07 m. The policy maximises C1 over the pushes the screen passes, so it picks pushes
 #: just inside the margin: at 0.02 they fell in 4 % of the training pushes.
 SUPPORT_MARGIN = 0.02
+#: The drop check's margin (m): the carried centroid must stay this far short of where the
+#: carried object leaves the support at its own level (:func:`drop_beyond`). Wider than
+#: the fall margin: the level reading under the object is only as fine as the seen points
+#: (~0.02 m), and the policy, maximising C1 over what the screen passes, picked pushes
+#: that the replay found 0.020-0.029 m short of the lip and that tipped the object into
+#: the slot. Chosen on Ours' episodes of two validation seeds no reported table uses
+#: (README, Evaluation: 132 successes of 270 at 0.04 against 128 at 0.02).
+DROP_MARGIN = 0.04
 #: Fewer support points than this (none seen near the object) is not evidence of a fall.
 MIN_SUPPORT_POINTS = 8
 #: Points farther than this (m) from a grasp's contact are not collision-checked: the open
@@ -136,10 +146,19 @@ def solid_below(points: np.ndarray, floor: float, step: float = SOLID_STEP) -> n
 
 
 def beyond_support(
-    scene_points: np.ndarray, bottom: float, start: np.ndarray, target: np.ndarray
+    scene_points: np.ndarray,
+    bottom: float,
+    start: np.ndarray,
+    target: np.ndarray,
+    margin: float = 0.0,
 ) -> float:
     """How far (m) ``target`` (xy) lies outside the convex hull of the support seen around
-    ``start`` and ``target`` (< 0: inside; -inf: too little support seen to tell)."""
+    ``start`` and ``target`` (< 0: inside; -inf: too little support seen to tell).
+
+    ``start`` is where the object's centroid rests, so the support reaches at least
+    ``margin`` around it (the hull holds a disc of that radius there): an object that
+    overhangs an edge hides the table under it, and without the disc its resting pose
+    can read outside the seen support, which made every push from it a fall."""
     band = scene_points[
         (scene_points[:, 2] > bottom - SUPPORT_DROP) & (scene_points[:, 2] < bottom + SUPPORT_RISE)
     ][:, :2]
@@ -147,6 +166,10 @@ def beyond_support(
     near = band[dist < SUPPORT_RADIUS]
     if len(near) < MIN_SUPPORT_POINTS:
         return -math.inf
+    if margin > 0.0:  # an octagon around the disc: its sides ``margin`` from ``start``
+        turns = np.arange(8) * (math.pi / 4)
+        ring = margin / math.cos(math.pi / 8) * np.stack([np.cos(turns), np.sin(turns)], 1)
+        near = np.vstack([near, start + ring])
     try:
         hull = ConvexHull(near)
     except QhullError:  # all points on a line: nothing to tell inside from outside
@@ -163,7 +186,11 @@ def _carry_steps(obj_points: np.ndarray, length: float) -> tuple[np.ndarray, np.
 
 
 def drop_beyond(
-    scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
+    scene_points: np.ndarray,
+    obj_points: np.ndarray,
+    u: np.ndarray,
+    length: float,
+    margin: float = DROP_MARGIN,
 ) -> float:
     """How far (m) the object's centroid, carried along the unit vector ``u`` (xy) up to
     ``length``, comes past the support at the object's level, at worst along the way
@@ -174,9 +201,12 @@ def drop_beyond(
     outline is no limit. Along the way, because an object too short to reach a slot's far
     lip before its centroid passes the near one tips in on the way. The ground under the
     object is hidden by it, so each carried point takes the level of the nearest seen
-    scene point; where that reading puts the resting centroid past the support, the
-    support reaches at least that much farther under the object, and every carried pose
-    is read with that correction."""
+    scene point; where that reading puts the resting centroid less than ``margin`` short
+    of the support, the support reaches at least that much farther under the object
+    (it rests there), and every carried pose is read with that correction: the resting
+    pose itself then reads exactly ``margin`` short, and only a push that carries the
+    centroid farther out along that axis comes closer. Without it, every push of an
+    object resting near a slot's lip, away from the slot too, read as a drop."""
     bottom = float(obj_points[:, 2].min())
     centre = obj_points[:, :2].mean(axis=0)
     reach = SUPPORT_RADIUS + length
@@ -194,8 +224,9 @@ def drop_beyond(
     turn = math.atan2(u[1], u[0]) + np.arange(DROP_AXES) * (2 * math.pi / DROP_AXES)
     axes = np.stack([np.cos(turn), np.sin(turn)], axis=1)  # the first along u
     worst = -math.inf
-    # Where the reading puts the resting centroid past the support, the hidden support
-    # reaches at least that much farther: read every later pose with that correction.
+    # Where the reading puts the resting centroid less than ``margin`` short of the
+    # support, the hidden support reaches at least that much farther: read every pose
+    # with that correction.
     at_rest = np.zeros(len(axes))
     for k, shift in enumerate(shifts):
         if held[k].all():
@@ -207,7 +238,7 @@ def drop_beyond(
         past = reach_all > reach_held + DROP_STEP  # the object reaches past its support
         beyond = axes @ (u[:2] * shift) - reach_held
         if k == 0:
-            at_rest = np.where(past, np.maximum(beyond, 0.0), 0.0)
+            at_rest = np.maximum(beyond + margin, 0.0)
         if past.any():
             worst = max(worst, float(np.max((beyond - at_rest)[past])))
     return worst
@@ -316,10 +347,12 @@ def push_hazard(
     support_margin: float = SUPPORT_MARGIN,
     drop_check: bool = True,
     jam_check: bool = True,
+    drop_margin: float = DROP_MARGIN,
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
-    land (see SUPPORT_MARGIN); ``drop_check`` / ``jam_check`` False skip ``"drops"`` /
+    land (see SUPPORT_MARGIN), ``drop_margin`` (m) how far short of a pit's lip it must
+    stay (DROP_MARGIN); ``drop_check`` / ``jam_check`` False skip ``"drops"`` /
     ``"jams"``."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
@@ -332,9 +365,11 @@ def push_hazard(
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
     bottom = float(obj[:, 2].min())
-    if len(scene) and beyond_support(scene, bottom, centre, target) > -support_margin:
+    if len(scene) and beyond_support(scene, bottom, centre, target, support_margin) > (
+        -support_margin
+    ):
         return "falls"
-    if drop_check and len(scene) and drop_beyond(scene, obj, u, length) > -support_margin:
+    if drop_check and len(scene) and drop_beyond(scene, obj, u, length, drop_margin) > -drop_margin:
         return "drops"
     if jam_check and len(scene) and jam_shift(scene, obj, u, length) < length:
         return "jams"
