@@ -305,16 +305,24 @@ def pipeline(
         bool, typer.Option(help="Copy the policy over the shipped default.")
     ] = False,
     threads: Annotated[int, typer.Option(help="Torch threads (0 = torch's default).")] = 0,
+    pivot_trials: Annotated[
+        int,
+        typer.Option(help="Also collect this many wall pivot trials and learn the pivot module."),
+    ] = 0,
 ) -> None:
     """Collect, train both modules with relay, and write a policy to OUT/policy."""
     import shutil
+    from dataclasses import replace
 
     _set_threads(threads)
     from preafford.learning.pipeline import preset, run_pipeline
     from preafford.policy import DEFAULT_MODEL
 
     try:
-        summary = run_pipeline(preset(config, device=device, seed=seed), out, workers=workers)
+        cfg = preset(config, device=device, seed=seed)
+        if pivot_trials:  # the wall pivot extension on top of the preset (0 in every one)
+            cfg = replace(cfg, pivot_trials=pivot_trials)
+        summary = run_pipeline(cfg, out, workers=workers)
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None

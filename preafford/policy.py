@@ -16,8 +16,9 @@ grasps.
 
 The wall pivot (an extension, not in the paper): a policy may hold a third module (A3 /
 P3 / C3, ``pivot/`` in its directory) learned like the push; with ``PolicyConfig.pivot``
-on (the ``preafford_pivot`` setting) its best pivot competes with the best clear push at
-every step of the loop, by the critics' predicted rise of c2_hat.
+on (the ``preafford_pivot`` setting) its best clear pivot is executed where the screen
+passes no push (``PolicyConfig.pivot_rule``; "compete" weighs it against the best clear
+push at every step, by the critics' predicted rise of c2_hat).
 """
 
 from __future__ import annotations
@@ -150,15 +151,15 @@ class PolicyConfig:
     #: and maximising over proposals finds exactly where it over-scores.
     collision_check: bool = True
     #: Use the pivot module (the wall pivot, an extension, not in the paper) when the
-    #: policy has one: at each step its best pivot (top n1 object points by A3, m1
-    #: proposals of P3 each, best by C3) competes with the best clear push, by the
-    #: critics' predicted rise of c2_hat (C1 and C3 learn the same reward, eq. 8). False:
-    #: the paper's push alone.
+    #: policy has one: its best pivot (top n1 object points by A3, m1 proposals of P3
+    #: each, best by C3) is a candidate as pivot_rule says (C1 and C3 learn the same
+    #: reward, eq. 8). False: the paper's push alone.
     pivot: bool = False
-    #: When the pivot is on, when it is considered: "compete" (at every step, against
-    #: the best clear push by C3 against C1) or "fallback" (only when the screen passed
-    #: none of the pushes: the critics are then never compared).
-    pivot_rule: str = "compete"
+    #: When the pivot is on, when it is considered: "fallback" (only when the screen passed
+    #: none of the pushes: the critics are then never compared) or "compete" (at every
+    #: step, against the best clear push by C3 against C1). Fallback by default: C3 and C1
+    #: are not comparable (README, Evaluation: "compete" lost half of Ours' successes).
+    pivot_rule: str = "fallback"
     #: Screen pushes on the observation before executing them (preafford.sim.screen, not
     #: in the paper): in C1 order, the first push whose start pose or sliding path hits
     #: observed points, or which would carry the object past the support seen around it,

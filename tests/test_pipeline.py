@@ -174,3 +174,17 @@ def _run(cfg: PipelineConfig, tmp_path):
     from preafford.learning.pipeline import run_pipeline
 
     return run_pipeline(cfg, tmp_path / "run", workers=1, progress=False)
+
+
+def test_pipeline_cli_refuses_negative_pivot_trials_before_running(tmp_path):
+    from typer.testing import CliRunner
+
+    from preafford.cli import app
+
+    out = tmp_path / "run"
+    result = CliRunner().invoke(
+        app, ["pipeline", "--config", "small", "--out", str(out), "--pivot-trials", "-5"]
+    )
+    assert result.exit_code == 2
+    assert "pivot_trials and pivot_steps must be >= 0" in result.output
+    assert not out.exists()  # nothing collected

@@ -1066,7 +1066,8 @@ def test_a_policy_with_a_pivot_module_pivots_when_c3_predicts_more_than_c1(
     assert maps.pivot.shape == (512,) and np.all(maps.pivot[~obs.is_object] == 0)
     # Off (the paper's push alone, the default): no pivot is proposed.
     assert policy.plan(obs).pivot_proposals == []
-    on = policy.baseline(PIVOT_SETTING)
+    assert policy.config.pivot_rule == "fallback"  # the default: see README, Evaluation
+    on = policy.baseline(PIVOT_SETTING).with_config(pivot_rule="compete")
     assert on.config.pivot and not on.baseline("preafford").config.pivot
     monkeypatch.setattr(piv, "critic", lambda f, p, a: torch.full(a.shape[:-1], 10.0))
     plan = on.plan(obs)
