@@ -194,6 +194,22 @@ class PolicyConfig:
     #: The screen also passes over pushes that press the object against a wall seen in
     #: its way (the hazard "jams", preafford.sim.screen.jam_shift; not in the paper).
     jam_screen: bool = True
+    #: The closed loop executes at most this much (m) of each push, along its direction,
+    #: and then observes and plans again (a receding horizon; not in the paper, whose loop
+    #: executes every push whole). The push is chosen and scored by C1 whole, and
+    #: screened as executed. None: the whole push. One-push settings always push whole.
+    #: At 0.10 m the falls all but vanished and the loop stalled at slots (README,
+    #: Evaluation, Measured and not adopted).
+    max_push_step: float | None = None
+    #: Camera views the closed loop observes each state from (not in the paper, whose
+    #: robot sees one view per step): it plans on one view after another, stops at the
+    #: first whose c2_hat reaches theta_g, and otherwise acts on the view with the highest
+    #: c2_hat. c2_hat depends strongly on the view: at states where the loop grasped, three
+    #: fresh views of the same state gave c2_hat from 0.0 to 1.0, and each view's own grasp
+    #: lifted the object in 84 % of the views scored >= theta_g, 10 % of the rest; three
+    #: views per step did not raise Ours beyond the seeds' spread (README, Evaluation).
+    #: 1: one view per step.
+    views: int = 1
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -208,6 +224,7 @@ class PolicyConfig:
             "grasp_candidates",
             "grasp_choice_candidates",
             "n_points",
+            "views",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PolicyConfig.{name} must be >= 1")
@@ -235,6 +252,13 @@ class PolicyConfig:
         if self.fallback_directions < 0:
             raise ValueError(
                 "PolicyConfig.fallback_directions must be >= 0 (0: no spread directions)"
+            )
+        if self.max_push_step is not None and not (
+            math.isfinite(self.max_push_step) and self.max_push_step > 0.0
+        ):
+            raise ValueError(
+                f"PolicyConfig.max_push_step must be a length in metres > 0 or None, "
+                f"got {self.max_push_step}"
             )
         if self.min_push_gain is not None and not math.isfinite(self.min_push_gain):
             raise ValueError(
@@ -759,10 +783,11 @@ class PreAffordPolicy:
         grasps = self.grasp_proposals(obs, maps)
         c2_hat = float(np.mean([g.score for g in grasps]))
         pushes = [] if c2_hat >= self.config.theta_g else self.choose_pushes(obs, maps)
+        pushes = self._stepped(pushes)
         if pushes and self.config.push_screen:
             pushes = self.screen_pushes(obs, pushes)
             if pushes[0].hazard:
-                wider = self.wider_pushes(obs, maps)
+                wider = self._stepped(self.wider_pushes(obs, maps))
                 wider = self.screen_pushes(obs, wider) if wider else []
                 # A clear push found further down leads; the hazardous ones follow.
                 pushes = [*wider, *pushes] if wider and not wider[0].hazard else pushes + wider
@@ -806,6 +831,21 @@ class PreAffordPolicy:
             pivots,
             reason,
         )
+
+    def _stepped(self, pushes: list[ScoredPush]) -> list[ScoredPush]:
+        """``pushes`` cut to PolicyConfig.max_push_step in the closed loop (each keeps
+        its direction and its C1 score of the whole push)."""
+        step = self.config.max_push_step
+        if step is None or not self.closed_loop:
+            return pushes
+        out = []
+        for q in pushes:
+            length = math.hypot(*q.displacement)
+            if length > step:
+                scale = step / length
+                q = replace(q, displacement=(q.displacement[0] * scale, q.displacement[1] * scale))
+            out.append(q)
+        return out
 
     def push_hazard(self, obs: Observation, contact, displacement) -> str:
         """The screen's verdict on one push (one of preafford.sim.screen.HAZARDS, or "")
@@ -878,6 +918,23 @@ class PreAffordPolicy:
     # ------------------------------------------------------------------ closed loop
     closed_loop = True
 
+    def observe_and_plan(
+        self, scene: SceneSpec, obj: ObjectSpec, state: ObjectState, seed: int
+    ) -> tuple[Observation, Plan]:
+        """Observe ``state`` and plan on it: from PolicyConfig.views camera views (the
+        first seeded by ``seed``), the first view whose c2_hat reaches theta_g, else the
+        view with the highest c2_hat."""
+        best: tuple[Observation, Plan] | None = None
+        for v in range(self.config.views):
+            view_seed = seed if v == 0 else int(np.random.default_rng([seed, v]).integers(2**31))
+            obs = self.observe(scene, obj, state, view_seed)
+            plan = self.plan(obs)
+            if best is None or plan.c2_hat > best[1].c2_hat:
+                best = (obs, plan)
+            if plan.c2_hat >= self.config.theta_g:
+                break
+        return best
+
     def run(
         self,
         scene: SceneSpec,
@@ -895,8 +952,7 @@ class PreAffordPolicy:
         steps: list[RunStep] = []
         pushed = 0
         while True:
-            obs = self.observe(scene, obj, state, seed * 1000 + len(steps))
-            plan = self.plan(obs)
+            obs, plan = self.observe_and_plan(scene, obj, state, seed * 1000 + len(steps))
             if steps:
                 steps[-1].c2_after = plan.c2_hat
             force_grasp = pushed >= limit or (not self.closed_loop and pushed >= 1)

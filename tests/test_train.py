@@ -1131,3 +1131,62 @@ def test_a_verification_that_kills_its_process_counts_as_not_verified(datasets, 
     relay = RelayConfig(verify_successes=True)
     verify_successes([datasets / "pre"], Path("unused"), labels, relay, 2, progress=False)
     assert [r["verified"] for r in labels] == [False, True, True]
+
+
+def test_the_closed_loop_executes_at_most_max_push_step_of_the_chosen_push():
+    from preafford.geometry import make_object, make_scene
+    from preafford.policy import PolicyConfig
+    from preafford.sim import Push, place
+
+    for bad in (0.0, -0.05, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="max_push_step must be a length in metres > 0"):
+            PolicyConfig(max_push_step=bad)
+    # Never graspable, so it pushes; unscreened, so both plans rank the same pushes (the
+    # screen judges the cut push, which may be clear where the whole one is not).
+    shipped = PreAffordPolicy.load().with_config(theta_g=1.0, push_screen=False)
+    scene, obj = make_scene("edge", 2), make_object("tablet", 2)
+    obs = shipped.observe(scene, obj, place(scene, obj, seed=2), seed=5)
+    whole = shipped.plan(obs)
+    assert isinstance(whole.action, Push)
+    full = float(np.hypot(*whole.action.displacement))
+    step = full / 3
+    stepped = shipped.with_config(max_push_step=step).plan(obs)
+    # The same proposals, ranked by C1 on the whole push; each cut to the step.
+    assert [p.score for p in stepped.push_proposals] == [p.score for p in whole.push_proposals]
+    for p in stepped.push_proposals:
+        assert float(np.hypot(*p.displacement)) <= step + 1e-9
+    d0, d1 = np.array(whole.action.displacement), np.array(stepped.action.displacement)
+    assert np.allclose(d1, d0 * step / full) and stepped.action.contact == whole.action.contact
+    # One-push settings push whole.
+    once = shipped.with_config(max_push_step=step).baseline("open_loop").plan(obs)
+    assert np.allclose(once.action.displacement, d0)
+
+
+def test_the_loop_plans_on_the_first_view_that_reaches_theta_g_else_the_best_one():
+    from types import SimpleNamespace
+
+    from preafford.policy import PolicyConfig
+
+    with pytest.raises(ValueError, match="views must be >= 1"):
+        PolicyConfig(views=0)
+    policy = PreAffordPolicy.load().with_config(views=3, theta_g=0.5)
+    seeds: list[int] = []
+    scores: list[float] = []
+    policy.observe = lambda scene, obj, state, seed: seeds.append(seed) or seed
+    policy.plan = lambda obs: SimpleNamespace(c2_hat=scores.pop(0), obs=obs)
+    for c2, want, looked in (
+        ([0.1, 0.4, 0.2], 0.4, 3),  # none reaches theta_g: the highest
+        ([0.1, 0.7, 0.9], 0.7, 2),  # the first that reaches it; the third is not looked at
+        ([0.6, 0.9, 0.9], 0.6, 1),
+    ):
+        seeds.clear()
+        scores[:] = c2
+        obs, plan = policy.observe_and_plan(None, None, None, 42)
+        assert plan.c2_hat == want and plan.obs == obs
+        assert len(seeds) == looked and seeds[0] == 42 and len(set(seeds)) == looked
+    one = PreAffordPolicy.load().with_config(views=1)  # one view, its seed unchanged
+    seeds.clear()
+    scores[:] = [0.1]
+    one.observe = policy.observe
+    one.plan = policy.plan
+    assert one.observe_and_plan(None, None, None, 42)[0] == 42 and seeds == [42]
