@@ -207,7 +207,8 @@ class PolicyConfig:
     #: c2_hat. c2_hat depends strongly on the view: at states where the loop grasped, three
     #: fresh views of the same state gave c2_hat from 0.0 to 1.0, and each view's own grasp
     #: lifted the object in 84 % of the views scored >= theta_g, 10 % of the rest; three
-    #: views per step did not raise Ours beyond the seeds' spread (README, Evaluation).
+    #: views per step gave Ours 269 of 540 on four validation seeds against 249 with one,
+    #: within the seeds' spread so far (README, Evaluation).
     #: 1: one view per step.
     views: int = 1
     #: "cpu" or "cuda".
