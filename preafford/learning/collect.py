@@ -511,8 +511,8 @@ def _loop_state(
     budget = int(rng.integers(0, cfg.loop_pushes + 1))
     made, c2, stop = 0, [], "drawn"
     while True:
-        obs = policy.observe(scene, obj, state, int(rng.integers(0, 2**31 - 1)))
-        plan = policy.plan(obs)
+        # The loop's own observation rule (PolicyConfig.views; one view: observe + plan).
+        _, plan = policy.observe_and_plan(scene, obj, state, int(rng.integers(0, 2**31 - 1)))
         c2.append(float(plan.c2_hat))
         if plan.verdict == "grasp":
             stop = plan.reason
