@@ -89,7 +89,9 @@ def bench_collect(trials: int = 40) -> dict:
 
 def bench_infer(model: str | None = None, repeats: int = 10, threads: int = 0) -> dict:
     """Seconds for the A1 + A2 heatmaps of one 4096-point observation (hierarchy and both
-    backbones included) and for a full plan(); median over ``repeats`` observations."""
+    backbones included), for a full plan() and for one closed-loop step's
+    observe_and_plan() (rendering and planning up to PolicyConfig.views views); median
+    over ``repeats`` observations (steps: seeds)."""
     import torch
 
     from preafford.geometry import make_object, make_scene
@@ -110,9 +112,13 @@ def bench_infer(model: str | None = None, repeats: int = 10, threads: int = 0) -
     heat = _median_time(maps, repeats)
     it = iter(observations)
     plan = _median_time(lambda: policy.plan(next(it)), repeats)
+    seeds = iter(range(repeats + 1))
+    step = _median_time(lambda: policy.observe_and_plan(scene, obj, state, next(seeds)), repeats)
     return {
         "heatmaps_s": heat,
         "plan_s": plan,
+        "step_s": step,
+        "views": policy.config.views,
         "n_points": policy.config.n_points,
         "threads": torch.get_num_threads(),
         "model": model or "default",

@@ -107,6 +107,9 @@ def collect(
     loop_pushes: Annotated[
         int, typer.Option(help="With --loop-policy: at most this many of its pushes first.")
     ] = 6,
+    grasp_views: Annotated[
+        int, typer.Option(help="Grasp trials: camera views recorded of each grasped state.")
+    ] = 1,
 ) -> None:
     """Collect grasp or pre-grasp trials into sharded, resumable storage."""
     from preafford.learning.collect import CollectConfig
@@ -129,6 +132,8 @@ def collect(
             kw.update(
                 loop_policy=loop_policy, loop_pushes=loop_pushes, proposal_grasps=proposal_grasps
             )
+        if grasp_views != 1:  # a grasp-trial field: left at its default otherwise
+            kw["grasp_views"] = grasp_views
         cfg = CollectConfig(
             kind=kind, seed=seed, n_points=points, feature_share=feature_share, **kw
         )
@@ -309,6 +314,10 @@ def pipeline(
         int,
         typer.Option(help="Also collect this many wall pivot trials and learn the pivot module."),
     ] = 0,
+    grasp_views: Annotated[
+        int,
+        typer.Option(help="Camera views recorded of each grasped state (0: the preset's)."),
+    ] = 0,
 ) -> None:
     """Collect, train both modules with relay, and write a policy to OUT/policy."""
     import shutil
@@ -322,6 +331,8 @@ def pipeline(
         cfg = preset(config, device=device, seed=seed)
         if pivot_trials:  # the wall pivot extension on top of the preset (0 in every one)
             cfg = replace(cfg, pivot_trials=pivot_trials)
+        if grasp_views:  # several views per grasped state (1 in every preset)
+            cfg = replace(cfg, grasp_views=grasp_views)
         summary = run_pipeline(cfg, out, workers=workers)
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -443,7 +454,7 @@ def bench_infer_cmd(
     repeats: Annotated[int, typer.Option(help="Observations timed.")] = 10,
     threads: Annotated[int, typer.Option(help="Torch threads (0 = default).")] = 0,
 ) -> None:
-    """Heatmap (A1 + A2) and full plan() seconds for a 4096-point observation (JSON)."""
+    """Heatmap (A1 + A2), full plan() and loop-step seconds for 4096-point observations."""
     from preafford.bench import bench_infer
 
     typer.echo(json.dumps(bench_infer(model or None, repeats, threads)))

@@ -242,6 +242,66 @@ def test_a_grasp_trial_labels_several_grasps_of_one_state(tmp_path):
         CollectConfig(kind="grasp", grasps_per_state=0)
 
 
+def test_further_grasp_views_carry_each_grasp_to_the_same_surface(tmp_path):
+    from dataclasses import replace
+
+    from preafford.learning.collect import VIEW_CONTACT_RADIUS, VIEW_NORMAL_COS
+    from preafford.learning.train import load_grasp_examples
+
+    one = CollectConfig(kind="grasp", grasps_per_state=3, **SMALL)
+    collect(one, tmp_path / "one", 3, workers=1, progress=False)
+    collect(replace(one, grasp_views=2), tmp_path / "two", 3, workers=1, progress=False)
+    a, b = TrialStore(tmp_path / "one"), TrialStore(tmp_path / "two")
+    keys = ["points", "normals", "origin", "view1_points", "view1_normals", "view1_origin"]
+    seen = 0
+    for i, (ma, mb) in enumerate(zip(a.meta, b.meta, strict=True)):
+        # The extra view is drawn after the grasps: the grasps and first view are unchanged.
+        picks = [g.pop("view_contacts") for g in mb["grasps"]]
+        assert ma["grasps"] == mb["grasps"] and all(len(p) == 1 for p in picks)
+        arr = b.arrays(i, keys)
+        assert np.array_equal(a.arrays(i, ["points"])["points"], arr["points"])
+        assert not np.array_equal(arr["points"], arr["view1_points"])  # a fresh view
+        first = arr["points"].astype(np.float64) + arr["origin"]
+        other = arr["view1_points"].astype(np.float64) + arr["view1_origin"]
+        for g, (pick,) in zip(mb["grasps"], picks, strict=True):
+            if pick < 0:
+                continue
+            seen += 1
+            c = g["contact_index"]
+            # float16 storage rounds each coordinate by < 0.25 mm
+            assert np.linalg.norm(other[pick] - first[c]) <= VIEW_CONTACT_RADIUS + 1e-3
+            n0 = arr["normals"][c].astype(np.float64)
+            assert n0 @ arr["view1_normals"][pick] >= VIEW_NORMAL_COS - 1e-2
+    assert seen > 0
+    # Training sees each view with the grasps seen in it.
+    ex_a, ex_b = load_grasp_examples([tmp_path / "one"]), load_grasp_examples([tmp_path / "two"])
+    assert len(ex_a) == 3 and 3 < len(ex_b) <= 6
+    assert sum(len(e.contacts) for e in ex_b) == 9 + seen
+    with pytest.raises(ValueError, match="grasp_views is for grasp trials"):
+        CollectConfig(kind="pregrasp", grasp_views=2)
+    with pytest.raises(ValueError, match="grasp_views must be >= 1"):
+        CollectConfig(kind="grasp", grasp_views=0)
+
+
+def test_view_contacts_match_only_near_points_facing_the_same_way():
+    from dataclasses import replace
+
+    from preafford.geometry import make_object, make_scene
+    from preafford.learning.collect import view_contacts
+    from preafford.sim import observe, place
+
+    scene, obj = make_scene("edge", 0), make_object("tablet", 0)
+    obs = observe(scene, obj, place(scene, obj, seed=0), seed=0)
+    idx = [int(i) for i in np.flatnonzero(obs.is_object)[:20]]
+    assert view_contacts(obs, obs, idx) == idx
+    far = replace(obs, points=obs.points + np.array([0.0, 0.0, 0.05], np.float32))  # above it
+    assert view_contacts(obs, far, idx) == [-1] * len(idx)
+    flipped = replace(obs, normals=-obs.normals)
+    assert view_contacts(obs, flipped, idx) == [-1] * len(idx)
+    no_object = replace(obs, is_object=np.zeros_like(obs.is_object))
+    assert view_contacts(obs, no_object, idx) == [-1] * len(idx)
+
+
 def test_wall_grasp_states_stood_up_by_the_pivot():
     """pivot_share 1: every hard object pushed against a wall is then pivoted; slabs stand
     (tilted > 80 degrees) in the stored state. The default, 0, never pivots."""

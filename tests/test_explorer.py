@@ -514,3 +514,13 @@ def test_bench_explore_prints_one_json_object(policy, tmp_path):
     line = [ln for ln in res.output.splitlines() if ln.startswith("{")][-1]
     out = json.loads(line)
     assert out["click_to_proposals_s"] > 0 and out["push_round_trip_s"] > 0
+
+
+def test_bench_infer_reports_heatmaps_plan_and_loop_step(policy, tmp_path):
+    model = policy.save(tmp_path / "model")
+    res = CliRunner().invoke(cli, ["bench", "infer", "--model", str(model), "--repeats", "1"])
+    assert res.exit_code == 0, res.output
+    out = json.loads([ln for ln in res.output.splitlines() if ln.startswith("{")][-1])
+    assert out["views"] == policy.config.views
+    # A plan computes the heatmaps and more; a loop step renders and plans >= 1 view.
+    assert 0 < out["heatmaps_s"] < out["plan_s"] and out["step_s"] > 0

@@ -152,6 +152,8 @@ def test_fitted_push_shares_are_checked_when_the_config_is_built():
         replace(PRESETS["small"], fitted_share=1.5)
     with pytest.raises(ValueError, match="fitted_trials must be >= 0"):
         replace(PRESETS["small"], fitted_trials=-1)
+    with pytest.raises(ValueError, match="grasp_views must be >= 1"):
+        replace(PRESETS["small"], grasp_views=0)
 
 
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():

@@ -36,10 +36,12 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
+from preafford.learning.dataset import view_prefix
 from preafford.sim import grasp, observe, pivot, place, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame
 from preafford.sim.primitives import grasp_start_free, place_near_random_feature
@@ -111,6 +113,14 @@ class CollectConfig:
     #: which grasps of one pose work and which do not, at a fraction of the cost of as
     #: many new states (placing, pushing and observing dominate a one-grasp trial).
     grasps_per_state: int = 8
+    #: Grasp trials: camera views recorded of each grasped state (not in the paper; 1: the
+    #: paper's one). The first is the view the grasps were drawn on; each further one is a
+    #: fresh seeded view of the same state, in which every grasp's contact stands for the
+    #: nearest object point that also faces its way (see view_contacts; a grasp not seen
+    #: there is left out of that view). The labels are the same grasps', so the critic
+    #: learns one score for one grasp seen from several views: the shipped grasp module
+    #: scored fresh views of one state anywhere from 0.0 to 1.0 (README, Evaluation).
+    grasp_views: int = 1
     #: On-policy data. Grasp trials: a trained grasp module (its directory, e.g.
     #: ``RUN/grasp/module``) whose best proposals (the necessity check's, after the
     #: collision check; the best at each of its top points) are executed as
@@ -220,6 +230,7 @@ class CollectConfig:
             "n_points",
             "shard_size",
             "grasps_per_state",
+            "grasp_views",
             "proposal_grasps",
         ):
             if int(getattr(self, name)) < 1:
@@ -228,6 +239,8 @@ class CollectConfig:
             raise ValueError(f"CollectConfig.prior_pushes must be >= 0, got {self.prior_pushes}")
         if self.proposal_model and self.kind == "pivot":
             raise ValueError("CollectConfig.proposal_model is for grasp and pre-grasp trials")
+        if self.grasp_views > 1 and self.kind != "grasp":
+            raise ValueError("CollectConfig.grasp_views is for grasp trials (leave it at 1)")
         if self.loop_policy and self.kind != "grasp":
             raise ValueError("CollectConfig.loop_policy is for grasp trials")
         if self.loop_policy and self.proposal_model:
@@ -271,6 +284,7 @@ ADDED_FIELDS = (
     "pivot_scripted_share",
     "loop_policy",
     "loop_pushes",
+    "grasp_views",
 )
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
 
@@ -609,6 +623,34 @@ def _grasp_trial_at_loop_state(cfg: CollectConfig, index: int) -> Trial:
     return _grasp_record(cfg, scene, obj, state, obs, rng, drawn, meta)
 
 
+#: A grasp's contact in another view of its state: the nearest of that view's object
+#: points within VIEW_CONTACT_RADIUS (m, about two point spacings at 4,096 points) whose
+#: normal is within 60 degrees of the first view's (a thin object's other face lies as
+#: near), looked for among its VIEW_NEIGHBOURS nearest.
+VIEW_CONTACT_RADIUS = 0.01
+VIEW_NORMAL_COS = 0.5
+VIEW_NEIGHBOURS = 8
+
+
+def view_contacts(first: Observation, view: Observation, indices: list[int]) -> list[int]:
+    """Indices into ``view`` of the object points that stand for ``first``'s points
+    ``indices`` (-1 where none does; see VIEW_CONTACT_RADIUS)."""
+    obj = np.flatnonzero(view.is_object)
+    if not len(obj) or not len(indices):
+        return [-1] * len(indices)
+    k = min(VIEW_NEIGHBOURS, len(obj))
+    dist, near = cKDTree(view.points[obj]).query(
+        first.points[indices], k=k, distance_upper_bound=VIEW_CONTACT_RADIUS
+    )
+    dist, near = dist.reshape(len(indices), k), near.reshape(len(indices), k)
+    out = []
+    for i, d_row, n_row in zip(indices, dist, near, strict=True):
+        found = [obj[n] for d, n in zip(d_row, n_row, strict=True) if np.isfinite(d)]
+        facing = [j for j in found if view.normals[j] @ first.normals[i] >= VIEW_NORMAL_COS]
+        out.append(int(facing[0]) if facing else -1)
+    return out
+
+
 def _grasp_record(
     cfg: CollectConfig,
     scene: SceneSpec,
@@ -648,6 +690,21 @@ def _grasp_record(
         )
     arrays = _obs_arrays(obs, "")
     arrays["state"] = np.asarray([*state.position, *state.quat], np.float64)
+    contacts = [idx for _, idx, _, _ in drawn]
+    for v in range(1, cfg.grasp_views):  # drawn after the grasps: one view changes nothing
+        prefix = view_prefix(v)
+        try:
+            seen = observe(
+                scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)), config=_camera(cfg)
+            )
+        except ValueError:  # too little of the object in this view: no example from it
+            arrays.update(_empty_obs(prefix, len(obs.points)))
+            picks = [-1] * len(contacts)
+        else:
+            arrays.update(_obs_arrays(seen, prefix))
+            picks = view_contacts(obs, seen, contacts)
+        for g, pick in zip(grasps, picks, strict=True):
+            g.setdefault("view_contacts", []).append(pick)
     successes = sum(g["success"] for g in grasps)
     meta.update(grasps=grasps, successes=successes, success=successes > 0)
     return Trial(arrays, meta)

@@ -38,6 +38,12 @@ META = "meta.jsonl"
 PREGRASP_ACTIONS = {"pregrasp": ("push", "displacement"), "pivot": ("pivot", "direction")}
 
 
+def view_prefix(view: int) -> str:
+    """Array-key prefix of a grasp trial's further view ``view`` (>= 1; the first view's
+    keys have none; see CollectConfig.grasp_views)."""
+    return f"view{view}_"
+
+
 class DatasetError(ValueError):
     """A dataset directory is missing, foreign, inconsistent or was collected differently."""
 

@@ -59,6 +59,9 @@ class PipelineConfig:
     onpolicy_lr: float = 5e-4
     #: Points stored per observation (training resolution).
     n_points: int = 2048
+    #: CollectConfig.grasp_views of every grasp stage (views recorded per grasped state,
+    #: each an example with the same grasps' labels; 1: the paper's one).
+    grasp_views: int = 1
     #: CollectConfig.pivot_share of the grasp trials (standing states from the wall pivot,
     #: an extension; 0: the paper's pushes only).
     grasp_pivot_share: float = 0.0
@@ -117,6 +120,8 @@ class PipelineConfig:
             # Checked here, not hours later when the stage builds its CollectConfig.
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"PipelineConfig.{name} must be in [0, 1]")
+        if self.grasp_views < 1:
+            raise ValueError("PipelineConfig.grasp_views must be >= 1 (1: one view per state)")
         if self.onpolicy_rounds < 1:
             raise ValueError("PipelineConfig.onpolicy_rounds must be >= 1 (0 trials skip them)")
 
@@ -282,7 +287,11 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         return result
 
     gcfg = CollectConfig(
-        kind="grasp", seed=cfg.seed, n_points=cfg.n_points, pivot_share=cfg.grasp_pivot_share
+        kind="grasp",
+        seed=cfg.seed,
+        n_points=cfg.n_points,
+        pivot_share=cfg.grasp_pivot_share,
+        grasp_views=cfg.grasp_views,
     )
     pcfg = CollectConfig(kind="pregrasp", seed=cfg.seed, n_points=cfg.n_points)
     stage(

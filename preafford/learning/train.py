@@ -52,7 +52,7 @@ import torch
 from torch import Tensor
 
 from preafford.learning.checkpoint import checkpoint_paths, load_module, save_module
-from preafford.learning.dataset import PREGRASP_ACTIONS, TrialStore
+from preafford.learning.dataset import PREGRASP_ACTIONS, TrialStore, view_prefix
 from preafford.learning.networks import (
     Module,
     ModuleConfig,
@@ -323,26 +323,33 @@ def is_validation(shape: int) -> bool:
 
 def load_grasp_examples(dirs: list[Path]) -> list[Example]:
     """One example per grasp trial with all its grasps (datasets from before
-    ``grasps_per_state`` hold a single grasp in the trial's own fields)."""
+    ``grasps_per_state`` hold a single grasp in the trial's own fields), and one per
+    further recorded view (CollectConfig.grasp_views) with the grasps seen in it."""
     store = TrialStore(dirs)
     if store.kind != "grasp":
         raise ValueError(f"{dirs}: expected grasp trials, got {store.kind}")
     out = []
     for i, m in enumerate(store.meta):
         grasps = m.get("grasps") or [m]
-        ok = [bool(g["success"]) for g in grasps]
-        out.append(
-            _example(
-                store,
-                i,
-                "",
-                [g["contact_index"] for g in grasps],
-                [g["euler"] for g in grasps],
-                np.asarray(ok, np.float32),
-                ok,
-                m,
+        views = [[g["contact_index"] for g in grasps]]
+        views += [list(c) for c in zip(*(g.get("view_contacts", []) for g in grasps), strict=True)]
+        for v, contacts in enumerate(views):
+            seen = [j for j, c in enumerate(contacts) if v == 0 or c >= 0]
+            if not seen:
+                continue
+            ok = [bool(grasps[j]["success"]) for j in seen]
+            out.append(
+                _example(
+                    store,
+                    i,
+                    view_prefix(v) if v else "",
+                    [contacts[j] for j in seen],
+                    [grasps[j]["euler"] for j in seen],
+                    np.asarray(ok, np.float32),
+                    ok,
+                    m,
+                )
             )
-        )
     return out
 
 
