@@ -207,9 +207,9 @@ class PolicyConfig:
     #: c2_hat. c2_hat depends strongly on the view: at states where the loop grasped, three
     #: fresh views of the same state gave c2_hat from 0.0 to 1.0, and each view's own grasp
     #: lifted the object in 84 % of the views scored >= theta_g, 10 % of the rest; three
-    #: views per step gave Ours 269 of 540 on four validation seeds against 249 with one,
-    #: within the seeds' spread so far (README, Evaluation).
-    #: 1: one view per step.
+    #: views per step gave Ours 331 of 675 on five validation seeds against 309 with one,
+    #: with 51 falls against 84 (README, Evaluation). The shipped policy.json sets 3;
+    #: 1 (the default, and what ``preafford pipeline`` writes): one view per step.
     views: int = 1
     #: "cpu" or "cuda".
     device: str = "cpu"
