@@ -132,10 +132,13 @@ def collect(
             kw.update(
                 loop_policy=loop_policy, loop_pushes=loop_pushes, proposal_grasps=proposal_grasps
             )
-        if grasp_views != 1:  # a grasp-trial field: left at its default otherwise
-            kw["grasp_views"] = grasp_views
         cfg = CollectConfig(
-            kind=kind, seed=seed, n_points=points, feature_share=feature_share, **kw
+            kind=kind,
+            seed=seed,
+            n_points=points,
+            feature_share=feature_share,
+            grasp_views=grasp_views,
+            **kw,
         )
         report = run(
             cfg, out, trials, start=start, workers=workers, backend=backend, address=address or None

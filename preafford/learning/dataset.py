@@ -39,9 +39,9 @@ PREGRASP_ACTIONS = {"pregrasp": ("push", "displacement"), "pivot": ("pivot", "di
 
 
 def view_prefix(view: int) -> str:
-    """Array-key prefix of a grasp trial's further view ``view`` (>= 1; the first view's
-    keys have none; see CollectConfig.grasp_views)."""
-    return f"view{view}_"
+    """Array-key prefix of a grasp trial's view ``view``: none for the first (0), whose
+    keys are the trial's own, ``view<N>_`` for the further ones (CollectConfig.grasp_views)."""
+    return f"view{view}_" if view else ""
 
 
 class DatasetError(ValueError):

@@ -342,7 +342,7 @@ def load_grasp_examples(dirs: list[Path]) -> list[Example]:
                 _example(
                     store,
                     i,
-                    view_prefix(v) if v else "",
+                    view_prefix(v),
                     [contacts[j] for j in seen],
                     [grasps[j]["euler"] for j in seen],
                     np.asarray(ok, np.float32),
