@@ -550,7 +550,17 @@ class Controller:
             if frame.obs is None:
                 raise ValueError("there is no observation to plan on")
             plan = self.policy.plan(frame.obs)
+            # The same grasp check (PolicyConfig.verify_views) as the closed loop's.
+            plan = self.policy.verified(
+                self._scene, self._obj, frame.state, frame.obs, plan, frame.obs.seed
+            )
             c2 = f"c2_hat {plan.c2_hat:.2f} against theta_g {plan.theta_g:.2f}"
+            if plan.verification:
+                c2 += f"; C2 of its grasp from {len(plan.verification)} fresh views " + (
+                    ", ".join("unseen" if math.isnan(s) else f"{s:.2f}" for s in plan.verification)
+                )
+                if plan.rejected:
+                    c2 += f", below verify_score {self.policy.config.verify_score:.2f}"
             if plan.verdict == "grasp":
                 why = STOP_TEXT.get(plan.reason, plan.reason)
                 return self._changed(), f"it would grasp ({why}; {c2})"
@@ -633,6 +643,9 @@ class Controller:
                     scores["c1"] = step.plan.push_proposals[0].score
                 if isinstance(step.action, Grasp):
                     scores["c2"] = step.plan.best_grasp.score
+                seen = [s for s in step.plan.verification if not math.isnan(s)]
+                if seen:  # the closed loop's grasp check (PolicyConfig.verify_views)
+                    scores["c2_verify"] = float(np.mean(seen))
                 c2_before = self._stack[-1].c2_hat
                 result = self._apply(
                     step.action, step.outcome, "policy", c2_before, scores, animate

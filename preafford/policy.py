@@ -59,7 +59,7 @@ from preafford.sim import (
     pivot,
     push,
 )
-from preafford.sim.camera import CameraConfig, Observation, network_frame
+from preafford.sim.camera import CameraConfig, Observation, network_frame, view_contacts
 from preafford.sim.sampling import (
     PUSH_LENGTH_MEAN,
     PUSH_LENGTH_RANGE,
@@ -104,6 +104,9 @@ FALLBACK_LENGTHS = (
 PIVOT_RULES = ("compete", "fallback")
 #: The pivot module's directory in a policy directory (optional).
 PIVOT_DIR = "pivot"
+#: Salt of the verification views' seeds (PolicyConfig.verify_views), so that they are
+#: never the views observe_and_plan planned on.
+VERIFY_SALT = 7_771
 
 
 @dataclass(frozen=True)
@@ -211,6 +214,17 @@ class PolicyConfig:
     #: with 51 falls against 84 (README, Evaluation). The shipped policy.json sets 3;
     #: 1 (the default, and what ``preafford pipeline`` writes): one view per step.
     views: int = 1
+    #: Fresh camera views that check the grasp before the loop grasps at c2_hat >=
+    #: theta_g (not in the paper): the chosen grasp's contact is found again in each view
+    #: (preafford.sim.camera.view_contacts) and scored there by C2 with that view's
+    #: collision check; when the mean of those scores is below ``verify_score`` the loop
+    #: pushes on instead (Plan.verification; views that do not see the contact do not
+    #: count, and a grasp no view sees is not checked). 0: no check (the paper's). Why: at
+    #: the loop's grasp decisions the one view's c2_hat told success from failure with an
+    #: AUC of 0.64, the fresh views' scores with 0.9 (README, Evaluation).
+    verify_views: int = 0
+    #: The mean C2 over the verification views that a grasp needs (see verify_views).
+    verify_score: float = 0.05
     #: "cpu" or "cuda".
     device: str = "cpu"
 
@@ -237,6 +251,12 @@ class PolicyConfig:
             )
         if self.max_steps < 0:
             raise ValueError("PolicyConfig.max_steps must be >= 0")
+        if self.verify_views < 0:
+            raise ValueError("PolicyConfig.verify_views must be >= 0 (0: no check)")
+        if not 0.0 <= self.verify_score <= 1.0:
+            raise ValueError(
+                f"PolicyConfig.verify_score must be a C2 score in [0, 1], got {self.verify_score}"
+            )
         lo, hi = FALL_MARGIN_RANGE
         for name in ("fall_margin", "drop_margin"):
             value = getattr(self, name)
@@ -394,6 +414,11 @@ class Plan:
     pivot_proposals: list[ScoredPivot] = field(default_factory=list)
     #: "pregrasp", or why the plan grasps (one of STOP_REASONS).
     reason: str = ""
+    #: The necessity check's grasp scored by C2 from PolicyConfig.verify_views fresh views
+    #: (NaN where a view does not see its contact); empty when it was not checked.
+    verification: list[float] = field(default_factory=list)
+    #: The check rejected that grasp, so the plan pre-grasps at c2_hat >= theta_g.
+    rejected: bool = False
 
     @property
     def needs_pregrasp(self) -> bool:
@@ -779,11 +804,15 @@ class PreAffordPolicy:
         return float(np.mean([g.score for g in props])) if props else 0.0
 
     # ------------------------------------------------------------------ planning
-    def plan(self, obs: Observation) -> Plan:
+    def plan(self, obs: Observation, rejected: bool = False) -> Plan:
+        """The necessity check, then the pre-grasp action or the grasp. ``rejected``: the
+        check's grasp failed verification from other views (observe_and_plan), so the plan
+        pre-grasps even at c2_hat >= theta_g."""
         maps = self.affordance_maps(obs)
         grasps = self.grasp_proposals(obs, maps)
         c2_hat = float(np.mean([g.score for g in grasps]))
-        pushes = [] if c2_hat >= self.config.theta_g else self.choose_pushes(obs, maps)
+        ready = c2_hat >= self.config.theta_g and not rejected
+        pushes = [] if ready else self.choose_pushes(obs, maps)
         pushes = self._stepped(pushes)
         if pushes and self.config.push_screen:
             pushes = self.screen_pushes(obs, pushes)
@@ -800,9 +829,7 @@ class PreAffordPolicy:
         push_now = bool(pushes) and not (vetoed or no_clear_push)
         best_grasp = self.choose_grasp(obs, grasps)
         action = pushes[0].action if push_now else best_grasp.action
-        consider = c2_hat < self.config.theta_g and (
-            self.config.pivot_rule == "compete" or no_clear_push
-        )
+        consider = not ready and (self.config.pivot_rule == "compete" or no_clear_push)
         pivots = self.choose_pivots(obs, maps) if consider else []
         if pivots and self.config.push_screen:
             pivots = self.screen_pivots(obs, pivots)
@@ -814,7 +841,7 @@ class PreAffordPolicy:
                 push_now, action = True, pivots[0].action
         if push_now:
             reason = "pregrasp"
-        elif c2_hat >= self.config.theta_g:
+        elif ready:
             reason = "graspable"
         elif not pushes:
             reason = "no_push"
@@ -831,6 +858,7 @@ class PreAffordPolicy:
             grasps,
             pivots,
             reason,
+            rejected=rejected,
         )
 
     def _stepped(self, pushes: list[ScoredPush]) -> list[ScoredPush]:
@@ -918,6 +946,9 @@ class PreAffordPolicy:
 
     # ------------------------------------------------------------------ closed loop
     closed_loop = True
+    #: Whether observe_and_plan checks a grasp decision from other views
+    #: (PolicyConfig.verify_views; a setting that never pre-grasps has nothing to gain).
+    verifies = True
 
     def observe_and_plan(
         self, scene: SceneSpec, obj: ObjectSpec, state: ObjectState, seed: int
@@ -934,7 +965,52 @@ class PreAffordPolicy:
                 best = (obs, plan)
             if plan.c2_hat >= self.config.theta_g:
                 break
-        return best
+        obs, plan = best
+        return obs, self.verified(scene, obj, state, obs, plan, seed)
+
+    def verified(
+        self,
+        scene: SceneSpec,
+        obj: ObjectSpec,
+        state: ObjectState,
+        obs: Observation,
+        plan: Plan,
+        seed: int,
+    ) -> Plan:
+        """``plan`` (made on ``obs`` of ``state``) after the grasp check of
+        PolicyConfig.verify_views: unchanged when the check is off or the plan does not
+        grasp for c2_hat >= theta_g; else with Plan.verification, and planned again to
+        pre-grasp when the check rejects the grasp."""
+        if not (self.verifies and self.config.verify_views and plan.reason == "graspable"):
+            return plan
+        scores = self.verify_grasp(scene, obj, state, obs, plan.best_grasp, seed)
+        seen = [s for s in scores if math.isfinite(s)]
+        if seen and float(np.mean(seen)) < self.config.verify_score:
+            plan = self.plan(obs, rejected=True)
+        return replace(plan, verification=scores)
+
+    def verify_grasp(
+        self,
+        scene: SceneSpec,
+        obj: ObjectSpec,
+        state: ObjectState,
+        obs: Observation,
+        grasp_: ScoredGrasp,
+        seed: int,
+    ) -> list[float]:
+        """C2 of ``grasp_`` (planned on ``obs``) from PolicyConfig.verify_views fresh views
+        of ``state`` (seeded apart from observe_and_plan's), each with its own collision
+        check; NaN where a view does not see the grasp's contact."""
+        out = []
+        for v in range(self.config.verify_views):
+            view_seed = int(np.random.default_rng([seed, VERIFY_SALT, v]).integers(2**31))
+            view = self.observe(scene, obj, state, view_seed)
+            (j,) = view_contacts(obs, view, [grasp_.point_index])
+            score = float("nan")
+            if j >= 0:
+                score = float(self.score_grasps(view, [j], np.array([[grasp_.euler]]))[0, 0])
+            out.append(score)
+        return out
 
     def run(
         self,
@@ -1039,8 +1115,9 @@ class NoPregraspPolicy(PreAffordPolicy):
     """(i) W/o pre-grasping: grasp directly with the best proposal."""
 
     name = "no_pregrasp"
+    verifies = False
 
-    def plan(self, obs: Observation) -> Plan:
+    def plan(self, obs: Observation, rejected: bool = False) -> Plan:
         grasps = self.grasp_proposals(obs)
         c2_hat = float(np.mean([g.score for g in grasps]))
         reason = "graspable" if c2_hat >= self.config.theta_g else "no_push"

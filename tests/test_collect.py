@@ -245,8 +245,8 @@ def test_a_grasp_trial_labels_several_grasps_of_one_state(tmp_path):
 def test_further_grasp_views_carry_each_grasp_to_the_same_surface(tmp_path):
     from dataclasses import replace
 
-    from preafford.learning.collect import VIEW_CONTACT_RADIUS, VIEW_NORMAL_COS
     from preafford.learning.train import load_grasp_examples
+    from preafford.sim.camera import VIEW_CONTACT_RADIUS, VIEW_NORMAL_COS
 
     one = CollectConfig(kind="grasp", grasps_per_state=3, **SMALL)
     collect(one, tmp_path / "one", 3, workers=1, progress=False)
@@ -287,8 +287,8 @@ def test_view_contacts_match_only_near_points_facing_the_same_way():
     from dataclasses import replace
 
     from preafford.geometry import make_object, make_scene
-    from preafford.learning.collect import view_contacts
     from preafford.sim import observe, place
+    from preafford.sim.camera import view_contacts
 
     scene, obj = make_scene("edge", 0), make_object("tablet", 0)
     obs = observe(scene, obj, place(scene, obj, seed=0), seed=0)

@@ -187,13 +187,23 @@ def test_the_policys_next_step_is_shown_and_runs_only_on_request(ctl, policy, tm
     result = ctl.push()
     assert result.source == "policy" and result.action == best.action
     # A policy that finds everything graspable would grasp: the text says why.
-    sure = Controller(policy.with_config(theta_g=0.0), "edge", "tablet", 0, recordings_dir=tmp_path)
+    sure = policy.with_config(theta_g=0.0, verify_views=0)
+    sure_ctl = Controller(sure, "edge", "tablet", 0, recordings_dir=tmp_path)
     try:
-        shown, text = sure.suggest()
+        shown, text = sure_ctl.suggest()
         assert shown.selection is None and shown.push_vector is None
         assert text.startswith("it would grasp (c2_hat reached theta_g")
     finally:
-        sure.close()
+        sure_ctl.close()
+    # With the closed loop's grasp check on, a grasp the fresh views doubt is not taken.
+    doubt = sure.with_config(verify_views=2, verify_score=1.0)
+    doubt_ctl = Controller(doubt, "edge", "tablet", 0, recordings_dir=tmp_path)
+    try:
+        shown, text = doubt_ctl.suggest()
+        assert "of its grasp from 2 fresh views" in text and "below verify_score 1.00" in text
+        assert text.startswith("it would push") and shown.push_source == "policy"
+    finally:
+        doubt_ctl.close()
 
 
 def test_bad_input_is_rejected_with_a_clear_message(ctl):

@@ -1190,3 +1190,39 @@ def test_the_loop_plans_on_the_first_view_that_reaches_theta_g_else_the_best_one
     one.observe = policy.observe
     one.plan = policy.plan
     assert one.observe_and_plan(None, None, None, 42)[0] == 42 and seeds == [42]
+
+
+def test_a_grasp_decision_is_checked_from_fresh_views_and_rejected_below_verify_score():
+    from preafford.geometry import make_object, make_scene
+    from preafford.policy import PolicyConfig
+    from preafford.sim import place
+
+    for bad, message in (
+        ({"verify_views": -1}, "verify_views must be >= 0"),
+        ({"verify_score": 1.5}, r"verify_score must be a C2 score in \[0, 1\]"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            PolicyConfig(**bad)
+    scene, obj = make_scene("edge", 0), make_object("tablet", 0)
+    state = place(scene, obj, seed=2)
+    # theta_g 0: every view is "graspable", so only the check can make the loop push.
+    base = PreAffordPolicy.load().with_config(views=1, theta_g=0.0, verify_views=2)
+    obs, kept = base.with_config(verify_score=0.0).observe_and_plan(scene, obj, state, 9)
+    assert kept.verdict == "grasp" and kept.reason == "graspable" and not kept.rejected
+    assert len(kept.verification) == 2
+    seen = [s for s in kept.verification if np.isfinite(s)]
+    assert seen and all(0.0 <= s <= 1.0 for s in seen)
+    # Deterministic: the same views score the same grasp the same.
+    again = base.verify_grasp(scene, obj, state, obs, kept.best_grasp, 9)
+    assert again == kept.verification
+    mean = float(np.mean(seen))
+    assert mean < 1.0, "pick a state whose grasp the fresh views doubt"
+    strict = base.with_config(verify_score=min(1.0, mean + 1e-3))
+    _, pushed = strict.observe_and_plan(scene, obj, state, 9)
+    assert pushed.rejected and pushed.verification == kept.verification
+    assert pushed.reason in ("pregrasp", "all_unsafe", "no_gain") and pushed.push_proposals
+    # A setting that never pre-grasps is not checked; without verify_views nothing is.
+    _, direct = strict.baseline("no_pregrasp").observe_and_plan(scene, obj, state, 9)
+    assert direct.verification == [] and not direct.rejected
+    _, plain = base.with_config(verify_views=0).observe_and_plan(scene, obj, state, 9)
+    assert plain.verification == [] and plain.verdict == "grasp"

@@ -36,14 +36,13 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
 from preafford.learning.dataset import view_prefix
 from preafford.sim import grasp, observe, pivot, place, push
-from preafford.sim.camera import CameraConfig, Observation, network_frame
+from preafford.sim.camera import CameraConfig, Observation, network_frame, view_contacts
 from preafford.sim.primitives import grasp_start_free, place_near_random_feature
 from preafford.sim.sampling import (
     axis_grasps,
@@ -621,34 +620,6 @@ def _grasp_trial_at_loop_state(cfg: CollectConfig, index: int) -> Trial:
         **loop,
     )
     return _grasp_record(cfg, scene, obj, state, obs, rng, drawn, meta)
-
-
-#: A grasp's contact in another view of its state: the nearest of that view's object
-#: points within VIEW_CONTACT_RADIUS (m, about two point spacings at 4,096 points) whose
-#: normal is within 60 degrees of the first view's (a thin object's other face lies as
-#: near), looked for among its VIEW_NEIGHBOURS nearest.
-VIEW_CONTACT_RADIUS = 0.01
-VIEW_NORMAL_COS = 0.5
-VIEW_NEIGHBOURS = 8
-
-
-def view_contacts(first: Observation, view: Observation, indices: list[int]) -> list[int]:
-    """Indices into ``view`` of the object points that stand for ``first``'s points
-    ``indices`` (-1 where none does; see VIEW_CONTACT_RADIUS)."""
-    obj = np.flatnonzero(view.is_object)
-    if not len(obj) or not len(indices):
-        return [-1] * len(indices)
-    k = min(VIEW_NEIGHBOURS, len(obj))
-    dist, near = cKDTree(view.points[obj]).query(
-        first.points[indices], k=k, distance_upper_bound=VIEW_CONTACT_RADIUS
-    )
-    dist, near = dist.reshape(len(indices), k), near.reshape(len(indices), k)
-    out = []
-    for i, d_row, n_row in zip(indices, dist, near, strict=True):
-        found = [obj[n] for d, n in zip(d_row, n_row, strict=True) if np.isfinite(d)]
-        facing = [j for j in found if view.normals[j] @ first.normals[i] >= VIEW_NORMAL_COS]
-        out.append(int(facing[0]) if facing else -1)
-    return out
 
 
 def _grasp_record(

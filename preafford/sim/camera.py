@@ -89,6 +89,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from preafford.geometry.objects import ObjectSpec
 from preafford.geometry.scenes import Box, SceneSpec, quat_to_matrix
@@ -396,6 +397,34 @@ def from_network_frame(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """Network-frame points -> world (the inverse of :func:`to_network_frame`)."""
     p = np.asarray(points)
     return (p + np.asarray(origin, dtype=np.float64)).astype(p.dtype, copy=False)
+
+
+#: A point (a grasp's contact) in another view of the same state: the nearest of that
+#: view's object points within VIEW_CONTACT_RADIUS (m, about two point spacings at 4,096
+#: points) whose normal is within 60 degrees of the first view's (a thin object's other
+#: face lies as near), looked for among its VIEW_NEIGHBOURS nearest.
+VIEW_CONTACT_RADIUS = 0.01
+VIEW_NORMAL_COS = 0.5
+VIEW_NEIGHBOURS = 8
+
+
+def view_contacts(first: Observation, view: Observation, indices: list[int]) -> list[int]:
+    """Indices into ``view`` of the object points that stand for ``first``'s points
+    ``indices`` (-1 where none does; see VIEW_CONTACT_RADIUS)."""
+    obj = np.flatnonzero(view.is_object)
+    if not len(obj) or not len(indices):
+        return [-1] * len(indices)
+    k = min(VIEW_NEIGHBOURS, len(obj))
+    dist, near = cKDTree(view.points[obj]).query(
+        first.points[indices], k=k, distance_upper_bound=VIEW_CONTACT_RADIUS
+    )
+    dist, near = dist.reshape(len(indices), k), near.reshape(len(indices), k)
+    out = []
+    for i, d_row, n_row in zip(indices, dist, near, strict=True):
+        found = [obj[n] for d, n in zip(d_row, n_row, strict=True) if np.isfinite(d)]
+        facing = [j for j in found if view.normals[j] @ first.normals[i] >= VIEW_NORMAL_COS]
+        out.append(int(facing[0]) if facing else -1)
+    return out
 
 
 # --------------------------------------------------------------------------- observe
