@@ -220,10 +220,12 @@ class PolicyConfig:
     #: collision check; when the mean of those scores is below ``verify_score`` the loop
     #: pushes on instead (Plan.verification; views that do not see the contact do not
     #: count, and a grasp no view sees is not checked). 0: no check (the paper's). Why: at
-    #: the loop's grasp decisions the one view's c2_hat told success from failure with an
-    #: AUC of 0.64, the fresh views' scores with 0.9 (README, Evaluation).
+    #: the loop's grasp decisions the planned view's c2_hat told success from failure with
+    #: an AUC of 0.67, the fresh views' mean C2 of the same grasp with 0.84 (README,
+    #: Inference). The shipped policy.json sets 2.
     verify_views: int = 0
-    #: The mean C2 over the verification views that a grasp needs (see verify_views).
+    #: The mean C2 over the verification views that a grasp needs (see verify_views):
+    #: low, because only a grasp the other views all but rule out was reliably a failure.
     verify_score: float = 0.05
     #: "cpu" or "cuda".
     device: str = "cpu"

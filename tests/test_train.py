@@ -1169,7 +1169,8 @@ def test_the_loop_plans_on_the_first_view_that_reaches_theta_g_else_the_best_one
 
     with pytest.raises(ValueError, match="views must be >= 1"):
         PolicyConfig(views=0)
-    policy = PreAffordPolicy.load().with_config(views=3, theta_g=0.5)
+    # The grasp check (verify_views) is tested on its own below.
+    policy = PreAffordPolicy.load().with_config(views=3, theta_g=0.5, verify_views=0)
     seeds: list[int] = []
     scores: list[float] = []
     policy.observe = lambda scene, obj, state, seed: seeds.append(seed) or seed
@@ -1184,7 +1185,7 @@ def test_the_loop_plans_on_the_first_view_that_reaches_theta_g_else_the_best_one
         obs, plan = policy.observe_and_plan(None, None, None, 42)
         assert plan.c2_hat == want and plan.obs == obs
         assert len(seeds) == looked and seeds[0] == 42 and len(set(seeds)) == looked
-    one = PreAffordPolicy.load().with_config(views=1)  # one view, its seed unchanged
+    one = policy.with_config(views=1)  # one view, its seed unchanged
     seeds.clear()
     scores[:] = [0.1]
     one.observe = policy.observe
