@@ -643,9 +643,9 @@ class Controller:
                     scores["c1"] = step.plan.push_proposals[0].score
                 if isinstance(step.action, Grasp):
                     scores["c2"] = step.plan.best_grasp.score
-                seen = [s for s in step.plan.verification if not math.isnan(s)]
-                if seen:  # the closed loop's grasp check (PolicyConfig.verify_views)
-                    scores["c2_verify"] = float(np.mean(seen))
+                mean = step.plan.verification_mean  # the loop's grasp check (verify_views)
+                if mean is not None:
+                    scores["c2_verify"] = mean
                 c2_before = self._stack[-1].c2_hat
                 result = self._apply(
                     step.action, step.outcome, "policy", c2_before, scores, animate

@@ -423,6 +423,13 @@ class Plan:
     rejected: bool = False
 
     @property
+    def verification_mean(self) -> float | None:
+        """Mean of ``verification`` over the views that saw the grasp (None: none did, or
+        the grasp was not checked)."""
+        seen = [s for s in self.verification if math.isfinite(s)]
+        return float(np.mean(seen)) if seen else None
+
+    @property
     def needs_pregrasp(self) -> bool:
         return self.verdict == "pregrasp"
 
@@ -986,10 +993,11 @@ class PreAffordPolicy:
         if not (self.verifies and self.config.verify_views and plan.reason == "graspable"):
             return plan
         scores = self.verify_grasp(scene, obj, state, obs, plan.best_grasp, seed)
-        seen = [s for s in scores if math.isfinite(s)]
-        if seen and float(np.mean(seen)) < self.config.verify_score:
-            plan = self.plan(obs, rejected=True)
-        return replace(plan, verification=scores)
+        checked = replace(plan, verification=scores)
+        mean = checked.verification_mean
+        if mean is not None and mean < self.config.verify_score:
+            checked = replace(self.plan(obs, rejected=True), verification=scores)
+        return checked
 
     def verify_grasp(
         self,
@@ -1003,6 +1011,7 @@ class PreAffordPolicy:
         """C2 of ``grasp_`` (planned on ``obs``) from PolicyConfig.verify_views fresh views
         of ``state`` (seeded apart from observe_and_plan's), each with its own collision
         check; NaN where a view does not see the grasp's contact."""
+        planned = self._cache  # keep ``obs``'s encoding for the plan that follows
         out = []
         for v in range(self.config.verify_views):
             view_seed = int(np.random.default_rng([seed, VERIFY_SALT, v]).integers(2**31))
@@ -1012,6 +1021,7 @@ class PreAffordPolicy:
             if j >= 0:
                 score = float(self.score_grasps(view, [j], np.array([[grasp_.euler]]))[0, 0])
             out.append(score)
+        self._cache = planned
         return out
 
     def run(
