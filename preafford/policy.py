@@ -109,6 +109,12 @@ PIVOT_DIR = "pivot"
 VERIFY_SALT = 7_771
 
 
+def derived_seed(seed: int, *salt: int) -> int:
+    """A seed in [0, 2**31) drawn from ``seed`` and ``salt``: the further camera views' of
+    one step (observe_and_plan, verify_grasp), apart from each other and from ``seed``."""
+    return int(np.random.default_rng([seed, *salt]).integers(2**31))
+
+
 @dataclass(frozen=True)
 class PolicyConfig:
     """Inference settings (paper section III-D)."""
@@ -967,7 +973,7 @@ class PreAffordPolicy:
         view with the highest c2_hat."""
         best: tuple[Observation, Plan] | None = None
         for v in range(self.config.views):
-            view_seed = seed if v == 0 else int(np.random.default_rng([seed, v]).integers(2**31))
+            view_seed = seed if v == 0 else derived_seed(seed, v)
             obs = self.observe(scene, obj, state, view_seed)
             plan = self.plan(obs)
             if best is None or plan.c2_hat > best[1].c2_hat:
@@ -1014,7 +1020,7 @@ class PreAffordPolicy:
         planned = self._cache  # keep ``obs``'s encoding for the plan that follows
         out = []
         for v in range(self.config.verify_views):
-            view_seed = int(np.random.default_rng([seed, VERIFY_SALT, v]).integers(2**31))
+            view_seed = derived_seed(seed, VERIFY_SALT, v)
             view = self.observe(scene, obj, state, view_seed)
             (j,) = view_contacts(obs, view, [grasp_.point_index])
             score = float("nan")
