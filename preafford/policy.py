@@ -403,6 +403,17 @@ STOP_TEXT = {
 STOP_REASONS = tuple(STOP_TEXT)
 
 
+@dataclass(frozen=True)
+class Necessity:
+    """The necessity check of one observation (PreAffordPolicy.necessity_check): its
+    affordance maps, the grasp proposals of c2_hat (best first) and c2_hat (eq. 3)."""
+
+    obs: Observation
+    maps: AffordanceMaps
+    grasps: list[ScoredGrasp]
+    c2_hat: float
+
+
 @dataclass
 class Plan:
     """What the policy would do with one observation."""
@@ -823,9 +834,19 @@ class PreAffordPolicy:
         """The necessity check, then the pre-grasp action or the grasp. ``rejected``: the
         check's grasp failed verification from other views (observe_and_plan), so the plan
         pre-grasps even at c2_hat >= theta_g."""
+        return self.plan_checked(self.necessity_check(obs), rejected)
+
+    def necessity_check(self, obs: Observation) -> Necessity:
+        """The necessity check's half of :meth:`plan`: the maps, the grasp proposals and
+        c2_hat (eq. 3) of ``obs``."""
         maps = self.affordance_maps(obs)
         grasps = self.grasp_proposals(obs, maps)
-        c2_hat = float(np.mean([g.score for g in grasps]))
+        return Necessity(obs, maps, grasps, float(np.mean([g.score for g in grasps])))
+
+    def plan_checked(self, check: Necessity, rejected: bool = False) -> Plan:
+        """The rest of :meth:`plan` after its necessity check ``check``: the pre-grasp
+        action or the grasp."""
+        obs, maps, grasps, c2_hat = check.obs, check.maps, check.grasps, check.c2_hat
         ready = c2_hat >= self.config.theta_g and not rejected
         pushes = [] if ready else self.choose_pushes(obs, maps)
         pushes = self._stepped(pushes)
@@ -970,18 +991,20 @@ class PreAffordPolicy:
     ) -> tuple[Observation, Plan]:
         """Observe ``state`` and plan on it: from PolicyConfig.views camera views (the
         first seeded by ``seed``), the first view whose c2_hat reaches theta_g, else the
-        view with the highest c2_hat."""
-        best: tuple[Observation, Plan] | None = None
+        view with the highest c2_hat. Only the necessity check runs on every view; the
+        rest of the plan (pushes, screen, grasp choice) on the chosen one: the plan is
+        the one :meth:`plan` makes on it."""
+        best: Necessity | None = None
         for v in range(self.config.views):
             view_seed = seed if v == 0 else derived_seed(seed, v)
-            obs = self.observe(scene, obj, state, view_seed)
-            plan = self.plan(obs)
-            if best is None or plan.c2_hat > best[1].c2_hat:
-                best = (obs, plan)
-            if plan.c2_hat >= self.config.theta_g:
+            check = self.necessity_check(self.observe(scene, obj, state, view_seed))
+            if best is None or check.c2_hat > best.c2_hat:
+                best, encoded = check, self._cache
+            if check.c2_hat >= self.config.theta_g:
                 break
-        obs, plan = best
-        return obs, self.verified(scene, obj, state, obs, plan, seed)
+        self._cache = encoded  # the chosen view's encoding: not computed again
+        plan = self.plan_checked(best)
+        return best.obs, self.verified(scene, obj, state, best.obs, plan, seed)
 
     def verified(
         self,
@@ -1135,9 +1158,8 @@ class NoPregraspPolicy(PreAffordPolicy):
     name = "no_pregrasp"
     verifies = False
 
-    def plan(self, obs: Observation, rejected: bool = False) -> Plan:
-        grasps = self.grasp_proposals(obs)
-        c2_hat = float(np.mean([g.score for g in grasps]))
+    def plan_checked(self, check: Necessity, rejected: bool = False) -> Plan:
+        obs, grasps, c2_hat = check.obs, check.grasps, check.c2_hat
         reason = "graspable" if c2_hat >= self.config.theta_g else "no_push"
         best = self.choose_grasp(obs, grasps)
         return Plan(

@@ -1174,7 +1174,8 @@ def test_the_loop_plans_on_the_first_view_that_reaches_theta_g_else_the_best_one
     seeds: list[int] = []
     scores: list[float] = []
     policy.observe = lambda scene, obj, state, seed: seeds.append(seed) or seed
-    policy.plan = lambda obs: SimpleNamespace(c2_hat=scores.pop(0), obs=obs)
+    policy.necessity_check = lambda obs: SimpleNamespace(c2_hat=scores.pop(0), obs=obs)
+    policy.plan_checked = lambda check: check
     for c2, want, looked in (
         ([0.1, 0.4, 0.2], 0.4, 3),  # none reaches theta_g: the highest
         ([0.1, 0.7, 0.9], 0.7, 2),  # the first that reaches it; the third is not looked at
@@ -1189,8 +1190,38 @@ def test_the_loop_plans_on_the_first_view_that_reaches_theta_g_else_the_best_one
     seeds.clear()
     scores[:] = [0.1]
     one.observe = policy.observe
-    one.plan = policy.plan
+    one.necessity_check, one.plan_checked = policy.necessity_check, policy.plan_checked
     assert one.observe_and_plan(None, None, None, 42)[0] == 42 and seeds == [42]
+
+
+def test_the_loop_plans_pushes_on_the_chosen_view_alone_as_plan_does_on_it():
+    # observe_and_plan runs only the necessity check on every view; its plan must be the
+    # one plan() makes on the view it chose, in every setting (the baselines plan apart).
+    from preafford.geometry import make_object, make_scene
+    from preafford.policy import derived_seed
+    from preafford.sim import place
+
+    shipped = PreAffordPolicy.load().with_config(views=3, verify_views=0)
+    scene, obj = make_scene("edge", 2), make_object("tablet", 2)
+    state = place(scene, obj, seed=2)  # lying flat in the open: no view reaches theta_g
+    for setting in ("preafford", "no_pregrasp", "random_direction", "center_point"):
+        policy = shipped.baseline(setting)
+        views = [policy.observe(scene, obj, state, s) for s in (5, derived_seed(5, 1))]
+        views.append(policy.observe(scene, obj, state, derived_seed(5, 2)))
+        plans = [policy.plan(v) for v in views]
+        assert max(p.c2_hat for p in plans) < policy.config.theta_g, "pick a hard state"
+        best = int(np.argmax([p.c2_hat for p in plans]))
+        obs, plan = policy.observe_and_plan(scene, obj, state, 5)
+        assert obs.seed == views[best].seed
+        want = plans[best]
+        assert (plan.verdict, plan.reason, plan.action) == (want.verdict, want.reason, want.action)
+        assert plan.c2_hat == want.c2_hat and plan.best_grasp == want.best_grasp
+        for got, exp in (
+            (plan.push_proposals, want.push_proposals),
+            (plan.grasp_proposals, want.grasp_proposals),
+        ):
+            # Equal field by field, NaN alike (the random direction has no C1 score).
+            assert [repr(g) for g in got] == [repr(g) for g in exp]
 
 
 def test_a_grasp_decision_is_checked_from_fresh_views_and_rejected_below_verify_score():

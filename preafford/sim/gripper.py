@@ -196,7 +196,7 @@ def swept_hits(
     pts = np.asarray(points, np.float64)
     rot = np.asarray(rotations, np.float64)
     org = np.asarray(origins, np.float64)
-    local = np.einsum("mnk,mkj->mnj", pts[None] - org[:, None], rot)  # (M, N, 3)
+    local = np.matmul(pts[None] - org[:, None], rot)  # (M, N, 3); einsum is ~8x slower
     x, y, z = local[..., 0], local[..., 1], local[..., 2]
     reach = np.broadcast_to(np.asarray(slide, np.float64), (len(org),))[:, None]
     z_base = cfg.tip_z - cfg.finger_length
