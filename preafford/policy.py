@@ -825,9 +825,9 @@ class PreAffordPolicy:
         return top[int(np.argmax(smoothed))]  # argmax keeps the first (higher C2) on ties
 
     def graspability(self, obs: Observation) -> float:
-        """c2_hat (eq. 3)."""
-        props = self.grasp_proposals(obs)
-        return float(np.mean([g.score for g in props])) if props else 0.0
+        """c2_hat (eq. 3); 0 where there are no proposals."""
+        check = self.necessity_check(obs)
+        return check.c2_hat if check.grasps else 0.0
 
     # ------------------------------------------------------------------ planning
     def plan(self, obs: Observation, rejected: bool = False) -> Plan:

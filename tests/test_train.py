@@ -1206,8 +1206,8 @@ def test_the_loop_plans_pushes_on_the_chosen_view_alone_as_plan_does_on_it():
     state = place(scene, obj, seed=2)  # lying flat in the open: no view reaches theta_g
     for setting in ("preafford", "no_pregrasp", "random_direction", "center_point"):
         policy = shipped.baseline(setting)
-        views = [policy.observe(scene, obj, state, s) for s in (5, derived_seed(5, 1))]
-        views.append(policy.observe(scene, obj, state, derived_seed(5, 2)))
+        seeds = (5, derived_seed(5, 1), derived_seed(5, 2))  # observe_and_plan's at seed 5
+        views = [policy.observe(scene, obj, state, s) for s in seeds]
         plans = [policy.plan(v) for v in views]
         assert max(p.c2_hat for p in plans) < policy.config.theta_g, "pick a hard state"
         best = int(np.argmax([p.c2_hat for p in plans]))
