@@ -382,6 +382,8 @@ def evaluate(
         raise typer.Exit(2) from None
     typer.echo("Table II: grasp success after pre-grasping (%)\n")
     typer.echo(report["markdown2"])
+    typer.echo("\nSuccesses per object category (all scenes)\n")
+    typer.echo(report["markdown_categories"])
     typer.echo("\nHow the episodes ended (train / test, all scenes)\n")
     typer.echo(report["markdown_endings"])
     typer.echo("\nWhy the loop stopped pushing (train / test, all scenes)\n")
@@ -394,7 +396,7 @@ def evaluate(
             f"{report['best_theta_train']:g}; Table II ran at the model's {report['theta_g']:g}"
         )
     typer.echo(
-        f"\nwritten: {out / 'table2.json'}"
+        f"\nwritten: {out / 'table2.json'}, {out / 'categories.json'}"
         + (f", {out / 'table3.json'}" if "table3" in report else "")
     )
 

@@ -332,6 +332,22 @@ def table2(specs: list[TrialSpec], results: list[dict]) -> dict:
     return table
 
 
+def categories_table(specs: list[TrialSpec], results: list[dict]) -> dict:
+    """{setting: {split: {category: cell}}}: Table II per object category, all scenes
+    pooled (which categories a setting fails on; with --object-dir, the user's own)."""
+    out: dict = {}
+    for spec, r in zip(specs, results, strict=True):
+        out.setdefault(spec.setting, {}).setdefault(spec.split, {}).setdefault(
+            spec.category, []
+        ).append(r)
+    return {
+        setting: {
+            split: {cat: _cell(rs) for cat, rs in cats.items()} for split, cats in splits.items()
+        }
+        for setting, splits in out.items()
+    }
+
+
 def table3(specs: list[TrialSpec], results: list[dict]) -> dict:
     """{theta_g: {split: {"G"|"U": {"pregrasp_rate", "success_rate", ...}}}}."""
     groups: dict = {}
@@ -423,6 +439,27 @@ def markdown_table3(t3: dict) -> str:
     return "\n".join(lines)
 
 
+def markdown_categories(tc: dict) -> str:
+    """Successes / episodes per setting (rows) and category (columns, split by split)."""
+    cols: list[tuple[str, str]] = []
+    for splits in tc.values():
+        for split, cats in splits.items():
+            cols += [(split, c) for c in cats if (split, c) not in cols]
+    lines = [
+        "| Setting | " + " | ".join(f"{sp} {c}" for sp, c in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    for setting, label in SETTING_LABELS.items():
+        if setting not in tc:
+            continue
+        cells = []
+        for sp, c in cols:
+            cell = tc[setting].get(sp, {}).get(c)
+            cells.append(f"{cell['success']}/{cell['trials']}" if cell else "-")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def markdown_endings(t2: dict, key: str = "ended") -> str:
     """How the episodes of each setting ended (``key`` "ended") or why their loop stopped
     pushing ("stopped"), pooled over scenes (counts; train / test)."""
@@ -485,7 +522,8 @@ def evaluate(
     object_dir: Path | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run Table II (and Table III unless table3_k == 0); write the JSON tables into OUT.
+    """Run Table II (and Table III unless table3_k == 0); write the JSON tables (and
+    Table II per category, ``categories.json``) into OUT.
     ``settings`` None: :func:`default_settings` of the model."""
     if settings is None:
         settings = default_settings(model)
@@ -518,9 +556,13 @@ def evaluate(
     t2 = table2(specs, results[: len(specs)])
     out = Path(out)
     (out / "table2.json").write_text(json.dumps(t2, indent=2))
+    tc = categories_table(specs, results[: len(specs)])
+    (out / "categories.json").write_text(json.dumps(tc, indent=2))
     report = {
         "table2": t2,
+        "categories": tc,
         "markdown2": markdown_table2(t2, scenes),
+        "markdown_categories": markdown_categories(tc),
         "markdown_endings": markdown_endings(t2),
         "markdown_stops": markdown_endings(t2, "stopped"),
     }

@@ -6,6 +6,7 @@ import pytest
 from conftest import TINY_BACKBONE
 
 from preafford.evaluate import ENDINGS, SETTING_LABELS, STOPS, best_theta, evaluate, wilson
+from preafford.geometry.objects import SPLITS
 from preafford.learning.networks import Module, ModuleConfig
 from preafford.policy import PolicyConfig, PreAffordPolicy
 
@@ -84,6 +85,16 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
                 # ... and its loop stopped pushing for one reason.
                 assert set(cell["stopped"]) == set(STOPS)
                 assert sum(cell["stopped"].values()) == cell["trials"]
+    # Per category, the same episodes: every category of its split, summing to the avg.
+    tc = json.loads((out / "categories.json").read_text())
+    assert tc == report["categories"] and set(tc) == set(t2)
+    for setting, splits in tc.items():
+        for split, cats in splits.items():
+            assert set(cats) == set(SPLITS["hard"][split])
+            for key in ("success", "trials"):
+                assert sum(c[key] for c in cats.values()) == t2[setting][split]["avg"][key]
+    header = report["markdown_categories"].splitlines()[0]
+    assert all(f"{sp} {c}" in header for sp in ("train", "test") for c in SPLITS["hard"][sp])
     t3 = json.loads((out / "table3.json").read_text())
     for split in ("train", "test"):
         for g in ("G", "U"):
