@@ -10,7 +10,7 @@ from preafford.learning.dataset import TrialStore
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.pipeline import PRESETS, PipelineConfig
 from preafford.learning.train import TrainConfig
-from preafford.policy import PreAffordPolicy
+from preafford.policy import PolicyConfig, PreAffordPolicy
 
 
 def _tiny(action: str) -> TrainConfig:
@@ -43,9 +43,12 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
         loop_grasp_trials=2,
         loop_pushes=1,
         loop_grasp_steps=(2, 1, 1),
+        policy=PolicyConfig(theta_g=0.6, views=2, max_steps=3),
     )
     summary = _run(cfg, tmp_path)
     out = tmp_path / "run"
+    # The policy plans with the config's inference settings.
+    assert PreAffordPolicy.load(out / "policy").config == cfg.policy
     on = TrialStore(out / "data" / "grasp_onpolicy")
     # New states (indices after the first dataset's), each with the module's proposals.
     assert sorted(m["index"] for m in on.meta) == [6, 7, 8]
@@ -95,6 +98,7 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     loop = TrialStore(out / "data" / "grasp_loop")
     assert sorted(m["index"] for m in loop.meta) == [12, 13]
     assert loop.config["loop_policy"] == str(out / "policy_loop")
+    assert PreAffordPolicy.load(out / "policy_loop").config == cfg.policy
     assert loop.config["loop_pushes"] == 1
     assert all(m["grasps"][0]["sampler"] == "choice" for m in loop.meta if m["valid"])
     assert all(0 <= m["loop_pushes"] <= 1 for m in loop.meta if m["valid"])
@@ -154,6 +158,16 @@ def test_fitted_push_shares_are_checked_when_the_config_is_built():
         replace(PRESETS["small"], fitted_trials=-1)
     with pytest.raises(ValueError, match="grasp_views must be >= 1"):
         replace(PRESETS["small"], grasp_views=0)
+
+
+def test_the_default_preset_writes_the_shipped_policys_settings_and_the_paper_its_own():
+    from preafford.policy import PolicyConfig, policy_config
+
+    # One command reproduces the shipped policy: weights and the inference settings.
+    assert PRESETS["default"].policy == policy_config(None)
+    assert PRESETS["small"].policy == PRESETS["default"].policy
+    assert PRESETS["paper"].policy == PolicyConfig()
+    assert PolicyConfig().theta_g == 0.8 and PolicyConfig().views == 1
 
 
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():

@@ -33,6 +33,7 @@ from preafford.learning.train import (
     train_grasp,
     train_pregrasp,
 )
+from preafford.policy import PolicyConfig
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,9 @@ class PipelineConfig:
     fitted_feature_share: float = 0.6
     fitted_share: float = 0.7
     relay: RelayConfig = field(default_factory=RelayConfig)
+    #: The inference settings written with the policy (its policy.json): what
+    #: PreAffordPolicy.load() plans with. PolicyConfig's defaults are the paper's.
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -175,6 +179,12 @@ CPU_FRAME = "canonical"
 CPU_VALUE_LOSS = "mse"
 #: The CPU presets' relay: unsafe pushes ranked below useless ones, successes verified.
 CPU_RELAY = RelayConfig(verify_successes=True)
+#: The CPU presets' inference settings, those of the shipped policy.json, each chosen by
+#: evaluation on validation seeds with the shipped weights (README, Evaluation): theta_g
+#: 0.5 by the Table III sweep (the paper's 0.8 sends most easy objects into a push), three
+#: camera views per closed-loop step and the grasp check from two fresh views. The step
+#: limit and the grasp choice are PolicyConfig's defaults, chosen the same way.
+CPU_POLICY = PolicyConfig(theta_g=0.5, views=3, verify_views=2)
 #: The paper's heads: one hidden layer of 128, the world-aligned frame, the L1 critic
 #: (the grasp critic is a BCE classifier either way).
 PAPER_HEADS = (1, 128, "world", "l1")
@@ -217,6 +227,7 @@ PRESETS: dict[str, PipelineConfig] = {
             "push", 800, 200, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
         ),
         relay=CPU_RELAY,
+        policy=CPU_POLICY,
         onpolicy_trials=800,
         onpolicy_steps=(600, 150, 200),
     ),
@@ -229,6 +240,7 @@ PRESETS: dict[str, PipelineConfig] = {
             "push", 3000, 600, PointNet2Config.small(), value_loss=CPU_VALUE_LOSS
         ),
         relay=CPU_RELAY,
+        policy=CPU_POLICY,
         onpolicy_trials=2000,
         onpolicy_steps=(1500, 300, 400),
     ),
@@ -256,9 +268,12 @@ def preset(name: str, device: str = "cpu", seed: int = 0) -> PipelineConfig:
     )
 
 
-def _snapshot_policy(dest: Path, pre_run: Path, grasp_run: Path, pipeline: str, stage: str) -> None:
-    """Save the policy of two runs' modules at ``dest``, the policy an on-policy stage
-    collects with; an existing one is kept, so a resumed stage sees the same policy."""
+def _snapshot_policy(
+    dest: Path, pre_run: Path, grasp_run: Path, cfg: PipelineConfig, stage: str
+) -> None:
+    """Save the policy of two runs' modules (with the pipeline's inference settings) at
+    ``dest``, the policy an on-policy stage collects with; an existing one is kept, so a
+    resumed stage sees the same policy."""
     from preafford.learning.checkpoint import load_module
     from preafford.policy import POLICY_FILE, PreAffordPolicy
 
@@ -266,7 +281,8 @@ def _snapshot_policy(dest: Path, pre_run: Path, grasp_run: Path, pipeline: str, 
         PreAffordPolicy(
             load_module(pre_run / "module", action="push"),
             load_module(grasp_run / "module", action="grasp"),
-        ).save(dest, meta={"pipeline": pipeline, "stage": stage})
+            cfg.policy,
+        ).save(dest, meta={"pipeline": cfg.name, "stage": stage})
 
 
 def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: bool = True) -> dict:
@@ -366,7 +382,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     pre_run = out / "pregrasp"
     if cfg.onpolicy_pushes:
         first = out / "policy_first"  # the policy whose pushes are collected
-        _snapshot_policy(first, pre_run, grasp_run, cfg.name, "before on-policy pushes")
+        _snapshot_policy(first, pre_run, grasp_run, cfg, "before on-policy pushes")
         pregrasp_data.append(out / "data" / "pregrasp_onpolicy")
         stage(
             "collect_pregrasp_onpolicy",
@@ -397,7 +413,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         pre_run = run
     if cfg.loop_grasp_trials:
         looper = out / "policy_loop"  # the policy whose loop states are grasped
-        _snapshot_policy(looper, pre_run, grasp_run, cfg.name, "before loop-state grasps")
+        _snapshot_policy(looper, pre_run, grasp_run, cfg, "before loop-state grasps")
         grasp_data.append(out / "data" / "grasp_loop")
         stage(
             "collect_grasp_loop",
@@ -451,6 +467,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
     policy = PreAffordPolicy(
         load_module(pre_run / "module", action="push"),
         load_module(grasp_run / "module", action="grasp"),
+        cfg.policy,
         pivot_module=pivot_module,
     )
     summary = {
