@@ -441,7 +441,7 @@ class Controller:
             return
         self._recorder.log_observation(
             frame.obs,
-            heatmaps={"pregrasp": frame.maps.pregrasp, "grasp": frame.maps.grasp},
+            heatmaps=frame.maps.heatmaps(),
             c2_hat=frame.c2_hat,
         )
 
@@ -638,17 +638,9 @@ class Controller:
             results: list[StepResult] = []
 
             def step_done(step: RunStep) -> None:
-                scores: dict = {"c2_hat_policy": step.c2_before}
-                if isinstance(step.action, Push) and step.plan.push_proposals:
-                    scores["c1"] = step.plan.push_proposals[0].score
-                if isinstance(step.action, Grasp):
-                    scores["c2"] = step.plan.best_grasp.score
-                mean = step.plan.verification_mean  # the loop's grasp check (verify_views)
-                if mean is not None:
-                    scores["c2_verify"] = mean
                 c2_before = self._stack[-1].c2_hat
                 result = self._apply(
-                    step.action, step.outcome, "policy", c2_before, scores, animate
+                    step.action, step.outcome, "policy", c2_before, step.scores, animate
                 )
                 results.append(result)
                 if on_step is not None:

@@ -476,6 +476,63 @@ def bench_collect_cmd(
 
 
 @app.command()
+def episode(
+    setting: Annotated[str, typer.Option(help="Evaluation setting, e.g. preafford.")] = "preafford",
+    category: Annotated[str, typer.Option("--object", help="Object category.")] = "tablet",
+    scene: Annotated[str, typer.Option(help="edge, wall, slope, slot or multi.")] = "edge",
+    k: Annotated[int, typer.Option(help="The episode's index in its cell (0 .. K-1).")] = 0,
+    seed: Annotated[int, typer.Option(help="The evaluation's --seed.")] = 0,
+    theta_g: Annotated[
+        float | None, typer.Option(help="Table III's theta_g (default: the model's own).")
+    ] = None,
+    model: Annotated[str, typer.Option(help="Policy directory (default: the shipped one).")] = "",
+    from_eval: Annotated[
+        Path | None,
+        typer.Option(help="An evaluate --out directory: take the episode of --line from it."),
+    ] = None,
+    line: Annotated[int, typer.Option(help="With --from-eval: the line of trials.jsonl.")] = 1,
+    record: Annotated[
+        Path | None, typer.Option(help="The recording (.rrd; default: a new file in recordings/).")
+    ] = None,
+) -> None:
+    """Re-run one evaluation episode as `evaluate` runs it and record it to Rerun.
+
+    Prints the steps and how the episode ended (with --from-eval, also whether that matches
+    the stored result). Open the recording with `preafford explore --recording FILE`.
+    Exit code 2 (one line) for an unknown setting, category or scene, or an unreadable
+    evaluation directory.
+    """
+    from preafford.evaluate import episode_spec, run_episode, stored_trial
+    from preafford.record import format_summary, read_session
+
+    stored = None
+    try:
+        if from_eval is not None:
+            spec, seed, stored_model, stored = stored_trial(from_eval, line)
+            model = model or stored_model or ""
+        else:
+            spec = episode_spec(setting, category, scene, k, theta_g, model or None)
+        if spec.object_file:
+            raise ValueError("episodes of --object-dir meshes are not re-run here")
+        result, path = run_episode(spec, seed, model or None, record)
+    except (ValueError, FileNotFoundError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(format_summary(read_session(path)))
+    typer.echo(
+        f"\n{spec.setting} / {spec.category} / {spec.scene} / k {spec.k} / seed {seed} "
+        f"(theta_g {spec.theta_g:g}): ended {result['ended']}, stopped pushing: {result['stop']}"
+    )
+    if stored is not None:
+        same = all(stored.get(f) == result[f] for f in ("ended", "stop", "c2"))
+        typer.echo(
+            f"stored in {from_eval}: ended {stored.get('ended')}, stopped {stored.get('stop')}"
+            + (" (the same episode)" if same else " (this run differs from it)")
+        )
+    typer.echo(f"recording: {path}")
+
+
+@app.command()
 def replay(
     file: Annotated[Path, typer.Argument(help="A session recording (.rrd).")],
     tolerance: Annotated[

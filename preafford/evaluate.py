@@ -181,33 +181,44 @@ def ending(run) -> str:
     return f"grasp_{run.final.cause}"
 
 
-def run_trial(spec: TrialSpec, seed: int) -> dict:
-    """One episode with the worker's policy; never raises (errors are recorded)."""
+def _episode(spec: TrialSpec, seed: int):
+    """(scene, object, initial state, Run) of one episode with the worker's policy: a pure
+    function of (spec, seed) at one torch thread."""
     from preafford.geometry import make_scene
     from preafford.sim.primitives import place_near_random_feature
 
     rng = np.random.default_rng([seed, spec.k, sum(map(ord, spec.category + spec.scene))])
+    scene = make_scene(spec.scene, int(rng.integers(0, 10_000)))
+    obj = _object_for(spec, seed)
+    _, state = place_near_random_feature(scene, obj, rng, EVAL_DISTANCE)
+    policy = _POLICY.baseline(spec.setting).with_config(theta_g=spec.theta_g)
+    run = policy.run(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)))
+    return scene, obj, state, run
+
+
+def _result(spec: TrialSpec, run) -> dict:
+    """The ``trials.jsonl`` line of an episode."""
+    kinds = [type(s.action).__name__ for s in run.steps]
+    # c2_hat of every observation planned on (the first is the necessity check's).
+    c2 = [s.c2_before for s in run.steps]
+    return {
+        "key": spec.key,
+        "success": run.success,
+        "pregrasped": run.pregrasped,
+        "pushes": kinds.count("Push"),
+        "pivots": kinds.count("Pivot"),
+        "c2_first": c2[0] if c2 else None,
+        "c2": [round(float(v), 4) for v in c2],
+        "ended": ending(run),
+        "stop": run.stop,
+        "error": "",
+    }
+
+
+def run_trial(spec: TrialSpec, seed: int) -> dict:
+    """One episode with the worker's policy; never raises (errors are recorded)."""
     try:
-        scene = make_scene(spec.scene, int(rng.integers(0, 10_000)))
-        obj = _object_for(spec, seed)
-        _, state = place_near_random_feature(scene, obj, rng, EVAL_DISTANCE)
-        policy = _POLICY.baseline(spec.setting).with_config(theta_g=spec.theta_g)
-        run = policy.run(scene, obj, state, seed=int(rng.integers(0, 2**31 - 1)))
-        kinds = [type(s.action).__name__ for s in run.steps]
-        # c2_hat of every observation planned on (the first is the necessity check's).
-        c2 = [s.c2_before for s in run.steps]
-        return {
-            "key": spec.key,
-            "success": run.success,
-            "pregrasped": run.pregrasped,
-            "pushes": kinds.count("Push"),
-            "pivots": kinds.count("Pivot"),
-            "c2_first": c2[0] if c2 else None,
-            "c2": [round(float(v), 4) for v in c2],
-            "ended": ending(run),
-            "stop": run.stop,
-            "error": "",
-        }
+        return _result(spec, _episode(spec, seed)[3])
     except Exception as exc:  # noqa: BLE001 - counted as a failed, flagged trial
         return {
             "key": spec.key,
@@ -221,6 +232,95 @@ def run_trial(spec: TrialSpec, seed: int) -> dict:
             "stop": "error",
             "error": f"{type(exc).__name__}: {exc}"[:300],
         }
+
+
+# ---------------------------------------------------------------------------- one episode
+
+
+def episode_spec(
+    setting: str,
+    category: str,
+    scene: str,
+    k: int,
+    theta_g: float | None = None,
+    model: str | None = None,
+) -> TrialSpec:
+    """The spec of one episode of a built-in category as ``evaluate`` runs it: Table II's
+    at the model's own theta_g, or Table III's at ``theta_g``."""
+    from preafford.policy import policy_config
+
+    if setting not in SETTING_LABELS:
+        raise ValueError(f"unknown setting {setting!r}: choose from {', '.join(SETTING_LABELS)}")
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}: choose from {', '.join(SCENES)}")
+    found = [
+        (split, hardness)
+        for hardness, splits in SPLITS.items()
+        for split, names in splits.items()
+        if category in names
+    ]
+    if not found:
+        known = sorted(c for splits in SPLITS.values() for names in splits.values() for c in names)
+        raise ValueError(f"unknown category {category!r}: choose from {', '.join(known)}")
+    if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+        raise ValueError(f"k (the episode's index in its cell) must be an integer >= 0, got {k!r}")
+    split, hardness = found[0]
+    if theta_g is None:
+        theta = policy_config(model).theta_g
+        return TrialSpec("table2", setting, split, hardness, category, scene, k, theta_g=theta)
+    if not 0.0 <= theta_g <= 1.0:
+        raise ValueError(f"theta_g must be in [0, 1], got {theta_g}")
+    return TrialSpec("table3", setting, split, hardness, category, scene, k, theta_g=theta_g)
+
+
+def stored_trial(out: Path, line: int) -> tuple[TrialSpec, int, str | None, dict]:
+    """(spec, seed, model, stored result) of line ``line`` (1-based) of OUT/trials.jsonl."""
+    out = Path(out)
+    header, log = out / "evaluation.json", out / "trials.jsonl"
+    if not header.is_file() or not log.is_file():
+        raise FileNotFoundError(f"{out} holds no evaluation (evaluation.json, trials.jsonl)")
+    lines = log.read_text().splitlines()
+    if not 1 <= line <= len(lines):
+        raise ValueError(f"{log} has {len(lines)} episodes; choose a line in 1..{len(lines)}")
+    try:
+        meta = json.loads(header.read_text())
+        result = json.loads(lines[line - 1])
+        spec = TrialSpec(**json.loads(result["key"]))
+        seed = int(meta["seed"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{log} line {line} is not an evaluation episode: {exc}") from None
+    model = meta.get("model")
+    return spec, seed, None if model in (None, "default") else model, result
+
+
+def run_episode(
+    spec: TrialSpec,
+    seed: int,
+    model: str | None = None,
+    record: Path | str | None = None,
+    recordings_dir: Path | str = Path("recordings"),
+) -> tuple[dict, Path]:
+    """Re-run one evaluation episode exactly as ``evaluate``'s workers do (one torch
+    thread) and record it as a session (``record``, or a new file in ``recordings_dir``):
+    the ``trials.jsonl`` line it gives and the recording's path. The recording opens in
+    the explorer (``--recording``) and replays with ``preafford replay``."""
+    from preafford.record import record_run
+
+    _init_worker(model, 1)
+    scene, obj, state, run = _episode(spec, seed)
+    result = _result(spec, run)
+    meta = {"spec": asdict(spec), "seed": seed, "model": model or "default"}
+    path = record_run(
+        record,
+        scene=scene,
+        obj=obj,
+        initial_state=state,
+        run=run,
+        heatmaps=lambda obs: _POLICY.affordance_maps(obs).heatmaps(),
+        meta={"episode": {**meta, "ended": result["ended"], "stop": result["stop"]}},
+        recordings_dir=recordings_dir,
+    )
+    return result, path
 
 
 def _run_one(args: tuple[TrialSpec, int]) -> dict:

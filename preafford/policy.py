@@ -343,6 +343,10 @@ class AffordanceMaps:
     grasp: np.ndarray
     pivot: np.ndarray | None = None
 
+    def heatmaps(self) -> dict[str, np.ndarray]:
+        """The maps a recording logs with an observation (SessionRecorder.log_observation)."""
+        return {"pregrasp": self.pregrasp, "grasp": self.grasp}
+
 
 @dataclass
 class ScoredPush:
@@ -465,6 +469,21 @@ class RunStep:
     c2_after: float | None
     plan: Plan
     observation: Observation
+
+    @property
+    def scores(self) -> dict[str, float]:
+        """What a recording logs beside the step: c2_hat of the view it was planned on,
+        C1 of the executed push or C2 of the executed grasp, and the grasp check's mean
+        where it ran."""
+        scores = {"c2_hat_policy": float(self.c2_before)}
+        if isinstance(self.action, Push) and self.plan.push_proposals:
+            scores["c1"] = float(self.plan.push_proposals[0].score)  # the clear one leads
+        if isinstance(self.action, Grasp):
+            scores["c2"] = float(self.plan.best_grasp.score)
+        mean = self.plan.verification_mean
+        if mean is not None:
+            scores["c2_verify"] = mean
+        return scores
 
 
 @dataclass

@@ -64,7 +64,7 @@ import threading
 import uuid
 import warnings
 import weakref
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -103,6 +103,7 @@ __all__ = [
     "format_table",
     "heatmap_colors",
     "read_session",
+    "record_run",
     "replay",
     "sim_config_hash",
     "summary_table",
@@ -856,6 +857,48 @@ class SessionRecorder:
 
 
 # --------------------------------------------------------------------------- reading
+
+
+def record_run(
+    path: Path | str | None,
+    *,
+    scene: SceneSpec,
+    obj: ObjectSpec,
+    initial_state: ObjectState,
+    run: Any,
+    heatmaps: Callable[[Any], dict[str, np.ndarray]] | None = None,
+    meta: dict | None = None,
+    recordings_dir: Path | str = Path("recordings"),
+) -> Path:
+    """Write a closed-loop episode (:class:`preafford.policy.Run` from ``initial_state``)
+    as one session: per step the observation it was planned on (with ``heatmaps(obs)``,
+    e.g. the policy's affordance maps, and its c2_hat), then the step with
+    ``RunStep.scores``. A run with pivots is refused before anything is written: sessions
+    hold pushes and grasps."""
+    odd = sorted({type(s.action).__name__ for s in run.steps} - {"Push", "Grasp"})
+    if odd:
+        raise ValueError(
+            f"a session records pushes and grasps; this run also made {', '.join(odd)} "
+            "steps (the wall pivot extension), which cannot be recorded"
+        )
+    with SessionRecorder(
+        path, scene=scene, obj=obj, initial_state=initial_state, meta=meta,
+        recordings_dir=recordings_dir,
+    ) as recorder:  # fmt: skip
+        for step in run.steps:
+            obs = step.observation
+            recorder.log_observation(
+                obs, heatmaps(obs) if heatmaps is not None else None, c2_hat=step.c2_before
+            )
+            recorder.log_step(
+                step.action,
+                step.outcome,
+                source="policy",
+                c2_before=step.c2_before,
+                c2_after=step.c2_after,
+                scores=step.scores,
+            )
+    return recorder.path
 
 
 @dataclass(frozen=True)

@@ -177,3 +177,51 @@ def test_evaluate_refuses_a_corrupt_policy_file_before_running(tiny_policy, tmp_
     with pytest.raises(ValueError, match="policy.json is corrupt"):
         evaluate(tmp_path / "out", str(bad), k=1, scenes=["edge"], progress=False)
     assert not (tmp_path / "out" / "trials.jsonl").exists()
+
+
+def test_an_evaluation_episode_re_runs_alike_and_records_a_replayable_session(
+    tiny_policy, tmp_path
+):
+    from types import SimpleNamespace
+
+    from typer.testing import CliRunner
+
+    from preafford.cli import app
+    from preafford.evaluate import episode_spec, run_episode, stored_trial
+    from preafford.record import read_session, record_run, replay
+    from preafford.sim.state import Pivot
+
+    out = tmp_path / "eval"
+    evaluate(out, str(tiny_policy), k=1, workers=1, scenes=["edge"],
+             settings=["preafford"], table3_k=0, progress=False)  # fmt: skip
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    pushed = 1 + max(range(len(lines)), key=lambda i: json.loads(lines[i])["pushes"])
+    spec, seed, model, stored = stored_trial(out, pushed)
+    assert model == str(tiny_policy) and seed == 0
+    # The spec a user names by its fields is the stored one (Table II, the model's theta_g).
+    assert episode_spec(spec.setting, spec.category, spec.scene, spec.k, model=model) == spec
+    result, path = run_episode(spec, seed, model, tmp_path / "episode.rrd")
+    assert result == stored  # the same episode, step for step
+    session = read_session(path)
+    assert len(session.steps) == result["pushes"] + (result["stop"] != "unsafe")
+    assert [s.type for s in session.steps][: result["pushes"]] == ["push"] * result["pushes"]
+    c2 = [s.c2_before for s in session.steps]
+    assert c2 == pytest.approx(result["c2"], abs=1e-4)
+    assert session.meta["episode"]["ended"] == result["ended"]
+    assert replay(session).ok
+    # From the command line: the stored episode again, and clear errors.
+    runner = CliRunner()
+    res = runner.invoke(app, ["episode", "--from-eval", str(out), "--line", str(pushed),
+                              "--record", str(tmp_path / "cli.rrd")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "(the same episode)" in res.output and f"ended {result['ended']}" in res.output
+    res = runner.invoke(app, ["episode", "--object", "teapot", "--model", str(tiny_policy)])
+    assert res.exit_code == 2 and "unknown category 'teapot'" in res.output
+    res = runner.invoke(app, ["episode", "--from-eval", str(out), "--line", str(len(lines) + 1)])
+    assert res.exit_code == 2 and f"choose a line in 1..{len(lines)}" in res.output
+    # A run that pivoted cannot be a session: refused before any file is written.
+    pivoted = SimpleNamespace(steps=[SimpleNamespace(action=Pivot((0.0, 0.0, 0.0), (1.0, 0.0)))])
+    with pytest.raises(ValueError, match="made Pivot steps"):
+        record_run(tmp_path / "pivot.rrd", scene=session.scene, obj=session.obj,
+                   initial_state=session.initial_state, run=pivoted)  # fmt: skip
+    assert not (tmp_path / "pivot.rrd").exists()
