@@ -512,8 +512,6 @@ def episode(
             model = model or stored_model or ""
         else:
             spec = episode_spec(setting, category, scene, k, theta_g, model or None)
-        if spec.object_file:
-            raise ValueError("episodes of --object-dir meshes are not re-run here")
         result, path = run_episode(spec, seed, model or None, record)
     except (ValueError, FileNotFoundError) as exc:
         typer.echo(f"error: {exc}", err=True)
