@@ -490,7 +490,9 @@ def episode(
         Path | None,
         typer.Option(help="An evaluate --out directory: take the episode of --line from it."),
     ] = None,
-    line: Annotated[int, typer.Option(help="With --from-eval: the line of trials.jsonl.")] = 1,
+    line: Annotated[
+        int, typer.Option(help="With --from-eval: the line of trials.jsonl (0: list them).")
+    ] = 0,
     record: Annotated[
         Path | None, typer.Option(help="The recording (.rrd; default: a new file in recordings/).")
     ] = None,
@@ -498,15 +500,19 @@ def episode(
     """Re-run one evaluation episode as `evaluate` runs it and record it to Rerun.
 
     Prints the steps and how the episode ended (with --from-eval, also whether that matches
-    the stored result). Open the recording with `preafford explore --recording FILE`.
+    the stored result; without --line, the numbered episodes stored there, to choose from).
+    Open the recording with `preafford explore --recording FILE`.
     Exit code 2 (one line) for an unknown setting, category or scene, or an unreadable
     evaluation directory.
     """
-    from preafford.evaluate import episode_spec, run_episode, stored_trial
-    from preafford.record import format_summary, read_session
+    from preafford.evaluate import episode_spec, run_episode, stored_trial, stored_trials
+    from preafford.record import format_summary, format_table, read_session
 
     stored = None
     try:
+        if from_eval is not None and line == 0:
+            typer.echo(format_table(stored_trials(from_eval)))
+            return
         if from_eval is not None:
             spec, seed, stored_model, stored = stored_trial(from_eval, line)
             model = model or stored_model or ""

@@ -273,13 +273,39 @@ def episode_spec(
     return TrialSpec("table3", setting, split, hardness, category, scene, k, theta_g=theta_g)
 
 
-def stored_trial(out: Path, line: int) -> tuple[TrialSpec, int, str | None, dict]:
-    """(spec, seed, model, stored result) of line ``line`` (1-based) of OUT/trials.jsonl."""
-    out = Path(out)
+def _trial_lines(out: Path) -> tuple[Path, Path, list[str]]:
     header, log = out / "evaluation.json", out / "trials.jsonl"
     if not header.is_file() or not log.is_file():
         raise FileNotFoundError(f"{out} holds no evaluation (evaluation.json, trials.jsonl)")
-    lines = log.read_text().splitlines()
+    return header, log, log.read_text().splitlines()
+
+
+def stored_trials(out: Path) -> list[dict]:
+    """One row per line of OUT/trials.jsonl (``line``, 1-based, and the episode's fields
+    and ending), to choose an episode to re-run; unreadable lines are left out."""
+    rows = []
+    for i, text in enumerate(_trial_lines(Path(out))[2], 1):
+        try:
+            r = json.loads(text)
+            key = json.loads(r["key"])
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue  # a line cut by a crash
+        rows.append(
+            {
+                "line": i,
+                **{f: key.get(f) for f in ("setting", "split", "category", "scene", "k")},
+                "theta_g": key.get("theta_g"),
+                "pushes": r.get("pushes"),
+                "ended": r.get("ended"),
+                "stop": r.get("stop"),
+            }
+        )
+    return rows
+
+
+def stored_trial(out: Path, line: int) -> tuple[TrialSpec, int, str | None, dict]:
+    """(spec, seed, model, stored result) of line ``line`` (1-based) of OUT/trials.jsonl."""
+    header, log, lines = _trial_lines(Path(out))
     if not 1 <= line <= len(lines):
         raise ValueError(f"{log} has {len(lines)} episodes; choose a line in 1..{len(lines)}")
     try:

@@ -215,6 +215,12 @@ def test_an_evaluation_episode_re_runs_alike_and_records_a_replayable_session(
                               "--record", str(tmp_path / "cli.rrd")])  # fmt: skip
     assert res.exit_code == 0, res.output
     assert "(the same episode)" in res.output and f"ended {result['ended']}" in res.output
+    res = runner.invoke(app, ["episode", "--from-eval", str(out)])  # no --line: the list
+    assert res.exit_code == 0, res.output
+    listed = res.output.splitlines()
+    assert listed[0].split()[:2] == ["line", "setting"] and len(listed) == 2 + len(lines)
+    assert listed[1 + pushed].split()[:2] == [str(pushed), "preafford"]
+    assert listed[1 + pushed].split()[-2:] == [stored["ended"], stored["stop"]]
     res = runner.invoke(app, ["episode", "--object", "teapot", "--model", str(tiny_policy)])
     assert res.exit_code == 2 and "unknown category 'teapot'" in res.output
     res = runner.invoke(app, ["episode", "--from-eval", str(out), "--line", str(len(lines) + 1)])
