@@ -441,15 +441,20 @@ def _cell(results: list[dict]) -> dict:
     }
 
 
-def table2(specs: list[TrialSpec], results: list[dict]) -> dict:
-    """{setting: {split: {scene | "avg": cell}}}; avg pools every trial of the split."""
+def _by_setting_split(specs: list[TrialSpec], results: list[dict], field: str) -> dict:
+    """{setting: {split: {spec.<field>: [results]}}}, in the order the specs come."""
     out: dict = {}
     for spec, r in zip(specs, results, strict=True):
         out.setdefault(spec.setting, {}).setdefault(spec.split, {}).setdefault(
-            spec.scene, []
+            getattr(spec, field), []
         ).append(r)
+    return out
+
+
+def table2(specs: list[TrialSpec], results: list[dict]) -> dict:
+    """{setting: {split: {scene | "avg": cell}}}; avg pools every trial of the split."""
     table: dict = {}
-    for setting, splits in out.items():
+    for setting, splits in _by_setting_split(specs, results, "scene").items():
         table[setting] = {}
         for split, scenes in splits.items():
             row = {sc: _cell(rs) for sc, rs in scenes.items()}
@@ -461,16 +466,11 @@ def table2(specs: list[TrialSpec], results: list[dict]) -> dict:
 def categories_table(specs: list[TrialSpec], results: list[dict]) -> dict:
     """{setting: {split: {category: cell}}}: Table II per object category, all scenes
     pooled (which categories a setting fails on; with --object-dir, the user's own)."""
-    out: dict = {}
-    for spec, r in zip(specs, results, strict=True):
-        out.setdefault(spec.setting, {}).setdefault(spec.split, {}).setdefault(
-            spec.category, []
-        ).append(r)
     return {
         setting: {
             split: {cat: _cell(rs) for cat, rs in cats.items()} for split, cats in splits.items()
         }
-        for setting, splits in out.items()
+        for setting, splits in _by_setting_split(specs, results, "category").items()
     }
 
 

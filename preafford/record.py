@@ -856,9 +856,6 @@ class SessionRecorder:
         )
 
 
-# --------------------------------------------------------------------------- reading
-
-
 def record_run(
     path: Path | str | None,
     *,
@@ -899,6 +896,9 @@ def record_run(
                 scores=step.scores,
             )
     return recorder.path
+
+
+# --------------------------------------------------------------------------- reading
 
 
 @dataclass(frozen=True)
