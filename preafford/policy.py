@@ -159,6 +159,13 @@ class PolicyConfig:
     #: point (e.g. approaching a flat object's end face with a finger inside the table),
     #: and maximising over proposals finds exactly where it over-scores.
     collision_check: bool = True
+    #: The collision check also sweeps the gripper on through the grasp's dive against
+    #: the seen scene, each scene point read as the top of a solid column
+    #: (preafford.sim.screen.grasp_hits with ``is_object``; not in the paper): the
+    #: primitive's contact guard stops a gripper whose palm or finger meets the table, a
+    #: wall or a slot's lip on the way, short of the material. Measured on collected
+    #: grasp trials (README, Inference).
+    solid_check: bool = False
     #: Use the pivot module (the wall pivot, an extension, not in the paper) when the
     #: policy has one: its best pivot (top n1 object points by A3, m1 proposals of P3
     #: each, best by C3) is a candidate as pivot_rule says (C1 and C3 learn the same
@@ -827,7 +834,8 @@ class PreAffordPolicy:
         observed points (PolicyConfig.collision_check; unchanged when it is off)."""
         if not self.config.collision_check:
             return scores
-        return scores * (grasp_hits(obs.points, idx, euler) == 0)
+        solid = obs.is_object if self.config.solid_check else None
+        return scores * (grasp_hits(obs.points, idx, euler, is_object=solid) == 0)
 
     def choose_grasp(self, obs: Observation, grasps: list[ScoredGrasp]) -> ScoredGrasp:
         """The grasp to execute from proposals sorted best first by C2: of the top

@@ -335,3 +335,53 @@ def test_screen_rejects_degenerate_input():
     with pytest.raises(ValueError, match="non-zero displacement"):
         push_hazard(pts, np.ones(4, bool), (0, 0, 0), (math.nan, 0.0))
     assert {"falls", "drops", "jams"} <= set(HAZARDS)
+
+
+def test_swept_columns_counts_the_columns_dense_points_down_them_would_hit():
+    """swept_columns is exact: each column taken as points every 1 mm down from its top
+    gives the same verdict under swept_hits, on random poses and columns."""
+    from scipy.spatial.transform import Rotation
+
+    from preafford.config import DEFAULT_SIM
+    from preafford.sim.gripper import swept_columns, swept_hits
+    from preafford.sim.screen import solid_below
+
+    rng = np.random.default_rng(0)
+    tops = np.c_[rng.uniform(-0.2, 0.2, (300, 2)), rng.uniform(-0.1, 0.02, 300)]
+    rot = Rotation.random(120, random_state=1).as_matrix()
+    origins = np.tile([0.0, 0.0, 0.03], (120, 1))
+    exact = swept_columns(DEFAULT_SIM.gripper, tops, rot, origins, 0.11)
+    dense = swept_hits(DEFAULT_SIM.gripper, solid_below(tops, -0.5, step=0.001), rot, origins, 0.11)
+    assert np.array_equal(exact > 0, dense > 0)
+    assert 0 < (exact > 0).sum() < len(exact)  # both verdicts occur
+
+
+def _top_grasp_points(scene_points):
+    """A small object's top at the origin (the contact, index 0) and ``scene_points``."""
+    obj = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0], [-0.01, -0.01, 0.0]])
+    pts = np.vstack([obj, np.asarray(scene_points, float)])
+    return pts, np.r_[np.ones(len(obj), bool), np.zeros(len(scene_points), bool)]
+
+
+@pytest.mark.parametrize(
+    "scene_points, flagged",
+    [
+        # Lips 0.02 m above the contact, 0.07 m out along the closing axis: the palm passes
+        # above them at the contact pose and meets them during the 0.03 m dive.
+        ([[0.0, 0.07, 0.02], [0.0, -0.07, 0.02]], True),
+        # ... 0.01 m below it: the dived palm stays above them, the fingers beside them.
+        ([[0.0, 0.07, -0.01], [0.0, -0.07, -0.01]], False),
+        # A surface seen high above the whole sweep: solid below it, through the gripper.
+        ([[0.0, 0.05, 0.23]], True),
+        # ... beside the gripper: its column misses it.
+        ([[0.0, 0.15, 0.23]], False),
+    ],
+)
+def test_the_grasp_check_with_the_scene_sweeps_the_dive_and_reads_columns(scene_points, flagged):
+    from preafford.sim.screen import grasp_hits
+    from preafford.sim.state import grasp_euler
+
+    pts, is_object = _top_grasp_points(scene_points)
+    euler = np.array([[grasp_euler((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))]])
+    assert grasp_hits(pts, [0], euler)[0, 0] == 0  # the plain check sees nothing
+    assert (grasp_hits(pts, [0], euler, is_object=is_object)[0, 0] > 0) == flagged

@@ -671,8 +671,35 @@ def test_grasp_proposals_that_sweep_through_observed_points_score_zero():
         assert g.score == (0.0 if h > 0 else pytest.approx(raw[(g.point_index, g.euler)]))
 
 
-def _tablet_policy(**config):
-    """A policy of untrained TINY modules and one observation of a tablet at the edge."""
+def test_the_solid_check_zeroes_the_grasps_the_scene_check_flags():
+    """PolicyConfig.solid_check: a proposal scores 0 exactly where grasp_hits with the
+    scene (the dive, the height field) finds hits, on top of the plain check."""
+    from preafford.sim.screen import grasp_hits
+
+    policy, obs = _tablet_policy("wall", solid_check=True)
+    plain = policy.with_config(solid_check=False)
+    idx = np.flatnonzero(obs.is_object)[:8]
+    raw = {
+        (g.point_index, g.euler): g.score
+        for g in plain.with_config(collision_check=False).grasp_proposals_at(obs, idx)
+    }
+    on, off = policy.grasp_proposals_at(obs, idx), plain.grasp_proposals_at(obs, idx)
+    assert [(g.point_index, g.euler) for g in on] != [] and len(on) == len(off)
+    hits = [
+        grasp_hits(obs.points, [g.point_index], np.array([[g.euler]]), is_object=obs.is_object)
+        for g in on
+    ]
+    for g, h in zip(on, hits, strict=True):
+        assert g.score == (0.0 if h[0, 0] > 0 else pytest.approx(raw[(g.point_index, g.euler)]))
+    # It only adds to the plain check's zeros, and here it adds some.
+    zero_on = {(g.point_index, g.euler) for g in on if g.score == 0.0}
+    zero_off = {(g.point_index, g.euler) for g in off if g.score == 0.0}
+    assert zero_off < zero_on
+
+
+def _tablet_policy(scene: str = "edge", **config):
+    """A policy of untrained TINY modules and one observation of a tablet in ``scene``
+    (at the edge by default)."""
     from preafford.geometry import make_object, make_scene
     from preafford.learning.networks import Module
     from preafford.policy import PolicyConfig
@@ -681,7 +708,7 @@ def _tablet_policy(**config):
 
     torch.manual_seed(1)
     mods = [Module(ModuleConfig(action=a, backbone=TINY)) for a in ("push", "grasp")]
-    scene, obj = make_scene("edge", 3), make_object("tablet", 3)
+    scene, obj = make_scene(scene, 3), make_object("tablet", 3)
     obs = observe(scene, obj, place(scene, obj, seed=3), seed=1, config=CameraConfig(n_points=512))
     return PreAffordPolicy(*mods, PolicyConfig(n_points=512, **config)), obs
 

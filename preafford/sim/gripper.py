@@ -169,6 +169,38 @@ class Gripper:
         return float(np.sum(self.articulation.qpos))
 
 
+def swept_boxes(
+    cfg: GripperConfig,
+    approach_distance: float,
+    margin: float = 0.002,
+    opening: float | None = None,
+    clearance: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gripper's boxes in its own frame, swept ``approach_distance`` back along its
+    approach: (B, 3) lower and upper corners, the two fingers ``opening`` apart (default
+    ``max_opening``) and the palm; closed fingers (opening 0) touch and are one box. Each
+    box is shrunk by ``margin`` (m) and grown by ``clearance`` (m) across the approach
+    (see :func:`swept_hits`). The fingertip chamfer is ignored (the finger is taken as
+    its bounding box), which errs on the side of a collision."""
+    z_base = cfg.tip_z - cfg.finger_length
+    half_open = (cfg.max_opening if opening is None else opening) / 2
+    px, py, pz = cfg.palm_size
+    m = margin
+    g = m - clearance  # the across-approach shrink
+    fx = cfg.finger_width / 2 - g
+    outer = half_open + cfg.finger_thickness - g
+    z_lo = z_base - approach_distance + m
+    if half_open > 0:
+        inner = half_open + g
+        fingers = [([-fx, inner, z_lo], [fx, outer, cfg.tip_z - m])]
+        fingers.append(([-fx, -outer, z_lo], [fx, -inner, cfg.tip_z - m]))
+    else:  # grown on its outer faces only
+        fingers = [([-fx, -outer, z_lo], [fx, outer, cfg.tip_z - m])]
+    palm = ([-px / 2 + g, -py / 2 + g, z_lo - pz], [px / 2 - g, py / 2 - g, z_base - m])
+    boxes = [*fingers, palm]
+    return np.array([lo for lo, _ in boxes]), np.array([hi for _, hi in boxes])
+
+
 def swept_hits(
     cfg: GripperConfig,
     points: np.ndarray,
@@ -182,43 +214,65 @@ def swept_hits(
 ) -> np.ndarray:
     """How many ``points`` (N, 3) lie inside the volume the gripper sweeps while it
     approaches each pose: fingers ``opening`` apart (default ``max_opening``: a grasp) and
-    the palm, moved from ``approach_distance`` behind the pose to it, then ``slide`` (m,
-    scalar or (M,)) along its own +x (a push: fingers down, x along the push). Poses are
-    ``rotations`` (M, 3, 3) (columns: gripper x, closing y, approach z in the world) and
-    ``origins`` (M, 3). Boxes are shrunk by ``margin`` (m) so points on a pad's surface
-    do not count. Returns (M,) counts; a motion with hits would start in, or run into,
-    what was seen. ``clearance`` (m) grows every box across the approach (along the
-    gripper's x and y) on each side: sparse points of a surface the gripper only grazes
-    fall between them.
-
-    The fingertip chamfer is ignored (the finger is taken as its bounding box), which
-    errs on the side of a collision."""
+    the palm (:func:`swept_boxes`), moved from ``approach_distance`` behind the pose to
+    it, then ``slide`` (m, scalar or (M,)) along its own +x (a push: fingers down, x along
+    the push). Poses are ``rotations`` (M, 3, 3) (columns: gripper x, closing y, approach
+    z in the world) and ``origins`` (M, 3). Boxes are shrunk by ``margin`` (m) so points
+    on a pad's surface do not count. Returns (M,) counts; a motion with hits would start
+    in, or run into, what was seen. ``clearance`` (m) grows every box across the approach
+    (along the gripper's x and y) on each side: sparse points of a surface the gripper
+    only grazes fall between them."""
     pts = np.asarray(points, np.float64)
     rot = np.asarray(rotations, np.float64)
     org = np.asarray(origins, np.float64)
     local = np.matmul(pts[None] - org[:, None], rot)  # (M, N, 3); einsum is ~8x slower
     x, y, z = local[..., 0], local[..., 1], local[..., 2]
     reach = np.broadcast_to(np.asarray(slide, np.float64), (len(org),))[:, None]
-    z_base = cfg.tip_z - cfg.finger_length
-    half_open = (cfg.max_opening if opening is None else opening) / 2
-    px, py, pz = cfg.palm_size
-    m = margin
-    g = m - clearance  # the across-approach shrink
-    # Closed fingers (opening 0) touch: they stay one box, grown on its outer faces only.
-    inner = half_open + g if half_open > 0 else -math.inf
-    in_finger = (
-        (x > -cfg.finger_width / 2 + g)
-        & (x < cfg.finger_width / 2 + reach - g)
-        & (np.abs(y) > inner)
-        & (np.abs(y) < half_open + cfg.finger_thickness - g)
-        & (z > z_base - approach_distance + m)
-        & (z < cfg.tip_z - m)
-    )
-    in_palm = (
-        (x > -px / 2 + g)
-        & (x < px / 2 + reach - g)
-        & (np.abs(y) < py / 2 - g)
-        & (z > z_base - pz - approach_distance + m)
-        & (z < z_base - m)
-    )
-    return (in_finger | in_palm).sum(-1)
+    lo, hi = swept_boxes(cfg, approach_distance, margin, opening, clearance)
+
+    def within(b: int, a: np.ndarray, axis: int, grow: np.ndarray | float = 0.0) -> np.ndarray:
+        return (a > lo[b, axis]) & (a < hi[b, axis] + grow)
+
+    # The finger boxes share their x and z ranges: test those once (the hot path of the
+    # necessity check's collision check).
+    fingers = within(0, x, 0, reach) & within(0, z, 2)
+    across = within(0, y, 1)
+    for b in range(1, len(lo) - 1):
+        across |= within(b, y, 1)
+    palm = within(-1, x, 0, reach) & within(-1, y, 1) & within(-1, z, 2)
+    return ((fingers & across) | palm).sum(-1)
+
+
+def swept_columns(
+    cfg: GripperConfig,
+    tops: np.ndarray,
+    rotations: np.ndarray,
+    origins: np.ndarray,
+    approach_distance: float,
+    margin: float = 0.002,
+) -> np.ndarray:
+    """How many solid columns the open gripper's volume enters while it approaches each
+    pose: a column stands under each of ``tops`` (N, 3), a seen surface point taken as
+    the top of solid matter reaching down from it (a height field). Poses and the swept
+    volume as in :func:`swept_hits`; the test is exact for the boxes (no sampling down
+    the column). Returns (M,) counts."""
+    tops = np.asarray(tops, np.float64)
+    rot = np.asarray(rotations, np.float64)
+    lo, hi = swept_boxes(cfg, approach_distance, margin)
+    q0 = np.matmul(tops[None] - np.asarray(origins, np.float64)[:, None], rot)  # (M, N, 3)
+    d = rot[:, 2, :]  # (M, 3): the world's +z in the gripper frame, the column's axis
+    flat = np.abs(d) < 1e-9
+    safe = np.where(flat, 1.0, d)[:, None, None, :]  # (M, 1, 1, 3)
+    # Along the column, q0 + t d with t <= 0 (down from its top): the slab interval of
+    # each box axis, for each box.
+    t1 = (lo[None, None] - q0[:, :, None]) / safe  # (M, N, 3 boxes, 3 axes)
+    t2 = (hi[None, None] - q0[:, :, None]) / safe
+    enter, leave = np.minimum(t1, t2), np.maximum(t1, t2)
+    # An axis the column runs across (d ~ 0) holds it at all t, or never.
+    inside = (q0[:, :, None] > lo[None, None]) & (q0[:, :, None] < hi[None, None])
+    fl = np.broadcast_to(flat[:, None, None, :], enter.shape)
+    enter = np.where(fl, np.where(inside, -np.inf, np.inf), enter)
+    leave = np.where(fl, np.where(inside, np.inf, -np.inf), leave)
+    t_in = enter.max(-1)
+    t_out = np.minimum(leave.min(-1), 0.0)
+    return (t_in < t_out).any(-1).sum(-1)

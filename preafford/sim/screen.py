@@ -49,7 +49,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, SimConfig
-from preafford.sim.gripper import swept_hits
+from preafford.sim.gripper import swept_columns, swept_hits
 from preafford.sim.primitives import fingers_down, pivot_start, push_start
 
 #: Support for the carried object is looked for among scene points within this horizontal
@@ -377,19 +377,45 @@ def push_hazard(
 
 
 def grasp_hits(
-    points: np.ndarray, contacts: np.ndarray, euler: np.ndarray, cfg: SimConfig = DEFAULT_SIM
+    points: np.ndarray,
+    contacts: np.ndarray,
+    euler: np.ndarray,
+    cfg: SimConfig = DEFAULT_SIM,
+    is_object: np.ndarray | None = None,
 ) -> np.ndarray:
     """Observed points (N, 3) in the volume the open gripper sweeps approaching each grasp:
     ``contacts`` (K,) point indices, ``euler`` (K, m, 3) xyz Euler angles in the points'
     frame (any frame that keeps the vertical: a turn about it and a shift are fine) ->
-    (K, m) counts; a grasp with hits starts in, or runs into, what is seen."""
+    (K, m) counts; a grasp with hits starts in, or runs into, what is seen.
+
+    With ``is_object`` (N,) the scene points are also checked against the rest of the
+    approach: the primitive drives the gripper on ``dive`` beyond the contact unless its
+    contact guard stops it, and a palm or finger stopped on the table, a wall or a slot's
+    lip leaves the pads short of the material. Against that longer sweep each seen scene
+    point is read as the top of a solid column (a height field, as the push screen reads
+    the scene; :func:`preafford.sim.gripper.swept_columns`), so a finger under a seen
+    surface counts too. Measured on collected grasp trials (README, Inference)."""
     pts = np.asarray(points, np.float64)
     e = np.asarray(euler, np.float64)
     k, m = e.shape[:2]
     rot = Rotation.from_euler("xyz", e.reshape(-1, 3)).as_matrix().reshape(k, m, 3, 3)
+    idx = np.asarray(contacts, np.int64)
     hits = np.zeros((k, m), np.int64)
-    for j, i in enumerate(np.asarray(contacts, np.int64)):
+    back, dive = cfg.grasp.pregrasp_distance, cfg.grasp.dive
+    tops = tree = None
+    if is_object is not None and k:
+        tops = pts[~np.asarray(is_object, bool)]
+        tree = cKDTree(tops) if len(tops) else None
+    for j, i in enumerate(idx):
         near = pts[np.linalg.norm(pts - pts[i], axis=1) < GRASP_CHECK_RADIUS]
         origins = np.repeat(pts[i][None], m, axis=0)
-        hits[j] = swept_hits(cfg.gripper, near, rot[j], origins, cfg.grasp.pregrasp_distance)
+        hits[j] = swept_hits(cfg.gripper, near, rot[j], origins, back)
+        free = hits[j] == 0
+        if tree is None or not free.any():
+            continue
+        cols = tops[tree.query_ball_point(pts[i], GRASP_CHECK_RADIUS)]
+        if len(cols):
+            r = rot[j][free]
+            dived = origins[free] + r[:, :, 2] * dive  # the approach axis is z
+            hits[j, free] = swept_columns(cfg.gripper, cols, r, dived, back + dive)
     return hits
