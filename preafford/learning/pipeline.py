@@ -182,9 +182,10 @@ CPU_RELAY = RelayConfig(verify_successes=True)
 #: The CPU presets' inference settings, those of the shipped policy.json, each chosen by
 #: evaluation on validation seeds with the shipped weights (README, Evaluation): theta_g
 #: 0.5 by the Table III sweep (the paper's 0.8 sends most easy objects into a push), three
-#: camera views per closed-loop step and the grasp check from two fresh views. The step
-#: limit and the grasp choice are PolicyConfig's defaults, chosen the same way.
-CPU_POLICY = PolicyConfig(theta_g=0.5, views=3, verify_views=2)
+#: camera views per closed-loop step, the grasp check from two fresh views and the
+#: collision check through the dive against the scene as a height field (solid_check).
+#: The step limit and the grasp choice are PolicyConfig's defaults, chosen the same way.
+CPU_POLICY = PolicyConfig(theta_g=0.5, views=3, verify_views=2, solid_check=True)
 #: The paper's heads: one hidden layer of 128, the world-aligned frame, the L1 critic
 #: (the grasp critic is a BCE classifier either way).
 PAPER_HEADS = (1, 128, "world", "l1")
