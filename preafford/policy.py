@@ -638,9 +638,6 @@ class PreAffordPolicy:
         self._cache = enc
         return enc
 
-    def _world(self, enc: _Encoded, idx: int) -> tuple[float, float, float]:
-        return tuple(float(v) for v in enc.obs.points[idx])
-
     def _seed(self, obs: Observation, salt: int) -> None:
         self._gen.manual_seed(int(obs.seed) * 7919 + salt)
 
@@ -700,14 +697,15 @@ class PreAffordPolicy:
         values = values.cpu().numpy()
         if module.action_space.name == "grasp":
             scores = self._collision_checked(obs, idx.cpu().numpy(), values, scores)
+        # Python floats once for the whole batch: per element it was ~10 % of a plan.
+        where, actions, scores = (
+            enc.obs.points[idx.cpu().numpy()].tolist(),
+            values.tolist(),
+            scores.tolist(),
+        )
         out = [
-            make(
-                int(idx[j]),
-                self._world(enc, int(idx[j])),
-                tuple(float(v) for v in values[j, k]),
-                float(scores[j, k]),
-            )
-            for j in range(len(idx))
+            make(int(i), tuple(where[j]), tuple(actions[j][k]), scores[j][k])
+            for j, i in enumerate(idx.tolist())
             for k in range(m)
         ]
         return sorted(out, key=lambda s: -s.score)
@@ -835,7 +833,7 @@ class PreAffordPolicy:
         if not self.config.collision_check:
             return scores
         solid = obs.is_object if self.config.solid_check else None
-        return scores * (grasp_hits(obs.points, idx, euler, is_object=solid) == 0)
+        return scores * ~grasp_hits(obs.points, idx, euler, is_object=solid)
 
     def choose_grasp(self, obs: Observation, grasps: list[ScoredGrasp]) -> ScoredGrasp:
         """The grasp to execute from proposals sorted best first by C2: of the top

@@ -385,3 +385,42 @@ def test_the_grasp_check_with_the_scene_sweeps_the_dive_and_reads_columns(scene_
     euler = np.array([[grasp_euler((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))]])
     assert grasp_hits(pts, [0], euler)[0, 0] == 0  # the plain check sees nothing
     assert (grasp_hits(pts, [0], euler, is_object=is_object)[0, 0] > 0) == flagged
+
+
+def test_the_grasp_check_gives_the_verdict_of_every_point():
+    """grasp_hits meets a sparse share of the points first: its verdicts equal those of
+    swept_hits and swept_columns over all points near each contact, both ways."""
+    from scipy.spatial.transform import Rotation
+
+    from preafford.config import DEFAULT_SIM as cfg
+    from preafford.sim.gripper import swept_columns, swept_hits
+    from preafford.sim.screen import GRASP_CHECK_RADIUS, grasp_hits
+    from preafford.sim.state import grasp_euler
+
+    rng = np.random.default_rng(3)
+    table = np.c_[rng.uniform(-0.3, 0.3, (1500, 2)), np.zeros(1500)]
+    block = np.c_[rng.uniform(-0.04, 0.04, (400, 2)), rng.uniform(0.0, 0.08, 400)]
+    pts, is_object = np.vstack([block, table]), np.r_[np.ones(400, bool), np.zeros(1500, bool)]
+    contacts = np.argsort(-block[:, 2])[:6]  # on its top
+    # Approaches from above, tilted up to ~70 degrees: some clear the table, some not.
+    tilt, (yaw, roll) = rng.uniform(0, 1.2, 240), rng.uniform(-np.pi, np.pi, (2, 240))
+    approach = np.c_[np.sin(tilt) * np.cos(yaw), np.sin(tilt) * np.sin(yaw), -np.cos(tilt)]
+    across = np.cross(approach, np.c_[np.cos(roll), np.sin(roll), np.zeros(240)])
+    across /= np.linalg.norm(across, axis=1, keepdims=True)
+    euler = np.array([grasp_euler(a, c) for a, c in zip(approach, across, strict=True)]).reshape(
+        6, 40, 3
+    )
+    back, dive = cfg.grasp.pregrasp_distance, cfg.grasp.dive
+    for solid in (None, is_object):
+        got = grasp_hits(pts, contacts, euler, is_object=solid)
+        for j, i in enumerate(contacts):
+            rot = Rotation.from_euler("xyz", euler[j]).as_matrix()
+            origins = np.tile(pts[i], (40, 1))
+            near = np.linalg.norm(pts - pts[i], axis=1) < GRASP_CHECK_RADIUS
+            want = swept_hits(cfg.gripper, pts[near], rot, origins, back) > 0
+            if solid is not None:
+                dived = origins + rot[:, :, 2] * dive
+                cols = pts[near & ~is_object]
+                want |= swept_columns(cfg.gripper, cols, rot, dived, back + dive) > 0
+            assert np.array_equal(got[j], want)
+        assert 0.05 < got.mean() < 0.95  # both verdicts occur

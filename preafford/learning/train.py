@@ -822,7 +822,7 @@ def graspability(
         # world), which is all the sweep needs.
         euler = module.action_space.decode(props).view(len(xyz), k, cfg.proposals, -1)
         pts, idx, e = xyz.cpu().numpy(), top.cpu().numpy(), euler.cpu().numpy()
-        free = np.stack([grasp_hits(pts[b], idx[b], e[b]) == 0 for b in range(len(xyz))])
+        free = ~np.stack([grasp_hits(pts[b], idx[b], e[b]) for b in range(len(xyz))])
         c = c * torch.from_numpy(free.reshape(c.shape)).to(c)
     return c.view(xyz.shape[0], -1).mean(-1)
 

@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.transform import Rotation
 
-from preafford.config import DEFAULT_SIM, SimConfig
+from preafford.config import DEFAULT_SIM, GripperConfig, SimConfig
 from preafford.sim.gripper import swept_columns, swept_hits
 from preafford.sim.primitives import fingers_down, pivot_start, push_start
 
@@ -81,6 +81,10 @@ MIN_SUPPORT_POINTS = 8
 #: Points farther than this (m) from a grasp's contact are not collision-checked: the open
 #: gripper swept back along its approach from the pre-grasp pose reaches < 0.22 m from it.
 GRASP_CHECK_RADIUS = 0.25
+#: :func:`grasp_hits` first meets every this-many-th point, then all of them only for the
+#: grasps still free: the same verdict in about half the time (most grasps at a flat
+#: object run into the table, and a few of its points show it).
+COARSE_STRIDE = 8
 #: Scene points are copied this far apart (m) down their columns (see the module
 #: docstring): finer than the gripper's thinnest part, the 0.02 m finger.
 SOLID_STEP = 0.01
@@ -386,7 +390,7 @@ def grasp_hits(
     """Observed points (N, 3) in the volume the open gripper sweeps approaching each grasp:
     ``contacts`` (K,) point indices, ``euler`` (K, m, 3) xyz Euler angles in the points'
     frame (any frame that keeps the vertical: a turn about it and a shift are fine) ->
-    (K, m) counts; a grasp with hits starts in, or runs into, what is seen.
+    (K, m) booleans, True where the grasp starts in, or runs into, what is seen.
 
     With ``is_object`` (N,) the scene points are also checked against the rest of the
     approach: the primitive drives the gripper on ``dive`` beyond the contact unless its
@@ -400,7 +404,7 @@ def grasp_hits(
     k, m = e.shape[:2]
     rot = Rotation.from_euler("xyz", e.reshape(-1, 3)).as_matrix().reshape(k, m, 3, 3)
     idx = np.asarray(contacts, np.int64)
-    hits = np.zeros((k, m), np.int64)
+    hits = np.zeros((k, m), bool)
     back, dive = cfg.grasp.pregrasp_distance, cfg.grasp.dive
     tops = tree = None
     if is_object is not None and k:
@@ -409,13 +413,33 @@ def grasp_hits(
     for j, i in enumerate(idx):
         near = pts[np.linalg.norm(pts - pts[i], axis=1) < GRASP_CHECK_RADIUS]
         origins = np.repeat(pts[i][None], m, axis=0)
-        hits[j] = swept_hits(cfg.gripper, near, rot[j], origins, back)
-        free = hits[j] == 0
-        if tree is None or not free.any():
-            continue
-        cols = tops[tree.query_ball_point(pts[i], GRASP_CHECK_RADIUS)]
-        if len(cols):
-            r = rot[j][free]
-            dived = origins[free] + r[:, :, 2] * dive  # the approach axis is z
-            hits[j, free] = swept_columns(cfg.gripper, cols, r, dived, back + dive)
+        free = np.ones(m, bool)
+        _clear_of(swept_hits, cfg.gripper, near, rot[j], origins, back, free)
+        if tree is not None and free.any():
+            cols = tops[tree.query_ball_point(pts[i], GRASP_CHECK_RADIUS)]
+            dived = origins + rot[j][:, :, 2] * dive  # the approach axis is z
+            _clear_of(swept_columns, cfg.gripper, cols, rot[j], dived, back + dive, free)
+        hits[j] = ~free
     return hits
+
+
+def _clear_of(
+    swept,
+    gripper: GripperConfig,
+    items: np.ndarray,
+    rotations: np.ndarray,
+    origins: np.ndarray,
+    approach: float,
+    free: np.ndarray,
+) -> None:
+    """Clear ``free`` (m,) in place where ``swept`` (:func:`swept_hits` or
+    :func:`swept_columns`) finds one of ``items`` in the way of the gripper approaching
+    the poses. Most proposals at a flat object run into the table: every
+    COARSE_STRIDE-th item finds those at a fraction of the cost, and only the poses still
+    free meet the rest."""
+    coarse = np.zeros(len(items), bool)
+    coarse[::COARSE_STRIDE] = True
+    for part in (items[coarse], items[~coarse]):
+        if not len(part) or not free.any():
+            return
+        free[free] = swept(gripper, part, rotations[free], origins[free], approach) == 0
