@@ -645,22 +645,18 @@ class PreAffordPolicy:
     @torch.no_grad()
     def affordance_maps(self, obs: Observation) -> AffordanceMaps:
         enc = self.encode(obs)
-        a2 = self.grasp_module.affordance(enc.f_grasp, enc.xyz)[0]
-        a1 = (
-            torch.zeros_like(a2)
-            if self.pregrasp is None
-            else self.pregrasp.affordance(enc.f_pre, enc.xyz)[0]
-        )
-        mask = enc.obj[0]
-        zero = torch.zeros_like(a1)
-        a3 = None
-        if self.pivot_module is not None:
-            a3 = self.pivot_module.affordance(enc.f_pivot, enc.xyz)[0]
-            a3 = torch.where(mask, a3, zero).cpu().numpy()
+        on = enc.obj[0].nonzero()[:, 0]  # the heads run on the object's points only
+
+        def heat(module: Module | None, features: torch.Tensor | None) -> np.ndarray:
+            out = np.zeros(enc.xyz.shape[1], np.float32)
+            if module is not None and len(on):
+                score = module.affordance(features[:, on], enc.xyz[:, on])[0]
+                out[on.cpu().numpy()] = score.cpu().numpy()
+            return out
+
+        a3 = None if self.pivot_module is None else heat(self.pivot_module, enc.f_pivot)
         return AffordanceMaps(
-            torch.where(mask, a1, zero).cpu().numpy(),
-            torch.where(mask, a2, zero).cpu().numpy(),
-            a3,
+            heat(self.pregrasp, enc.f_pre), heat(self.grasp_module, enc.f_grasp), a3
         )
 
     def _top_object_points(self, scores: np.ndarray, obs: Observation, k: int) -> np.ndarray:
