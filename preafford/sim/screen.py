@@ -404,7 +404,7 @@ def grasp_hits(
     k, m = e.shape[:2]
     rot = Rotation.from_euler("xyz", e.reshape(-1, 3)).as_matrix().reshape(k, m, 3, 3)
     idx = np.asarray(contacts, np.int64)
-    hits = np.zeros((k, m), bool)
+    free = np.ones((k, m), bool)
     back, dive = cfg.grasp.pregrasp_distance, cfg.grasp.dive
     tops = tree = None
     if is_object is not None and k:
@@ -413,14 +413,12 @@ def grasp_hits(
     for j, i in enumerate(idx):
         near = pts[np.linalg.norm(pts - pts[i], axis=1) < GRASP_CHECK_RADIUS]
         origins = np.repeat(pts[i][None], m, axis=0)
-        free = np.ones(m, bool)
-        _clear_of(swept_hits, cfg.gripper, near, rot[j], origins, back, free)
-        if tree is not None and free.any():
+        _clear_of(swept_hits, cfg.gripper, near, rot[j], origins, back, free[j])
+        if tree is not None and free[j].any():
             cols = tops[tree.query_ball_point(pts[i], GRASP_CHECK_RADIUS)]
             dived = origins + rot[j][:, :, 2] * dive  # the approach axis is z
-            _clear_of(swept_columns, cfg.gripper, cols, rot[j], dived, back + dive, free)
-        hits[j] = ~free
-    return hits
+            _clear_of(swept_columns, cfg.gripper, cols, rot[j], dived, back + dive, free[j])
+    return ~free
 
 
 def _clear_of(
