@@ -211,8 +211,17 @@ class GraspConfig:
     #: theta_r: the object may rotate at most this much relative to the gripper while
     #: lifted and held (rad, 15 degrees): a pinch that swings freely is not a grasp.
     theta_r: float = math.radians(15.0)
-    #: Largest slip of the object in the hand during the hold (m).
-    max_slip: float = 0.02
+    #: An optional third criterion, not the paper's: the largest displacement (m) of the
+    #: object's origin in the hand between closing and the end of the hold. None (the
+    #: paper's rule, and the simulation issue's): a grasp succeeds when the object rose
+    #: more than theta_v and turned less than theta_r; the displacement is still measured
+    #: (GraspOutcome.slip). With 0.02, as the shipped model's grasp labels were made,
+    #: 932 of the 15,409 grasps of a default pipeline's grasp data (2026-12-21) that meet
+    #: both of the paper's criteria failed it, with 2.1-3.2 cm (10th-90th percentile; lift
+    #: 11-15 cm of 15, turn 1-13 degrees): mostly the turn within theta_r carrying the
+    #: origin of a long object round the pads, not a grasp letting go (README, Grasp
+    #: success).
+    max_slip: float | None = None
     #: Force (N) of the fingers/palm on the environment that stops the approach (guard).
     approach_force_guard: float = 15.0
     #: Contact point must lie within this distance of the object's surface (m).
@@ -232,11 +241,12 @@ class GraspConfig:
             "hold_time",
             "theta_v",
             "theta_r",
-            "max_slip",
             "approach_force_guard",
             "max_contact_distance",
             "start_penetration",
         )
+        if self.max_slip is not None:
+            _positive(self, "max_slip")
         if self.theta_v >= self.lift_height:
             raise ValueError("GraspConfig.theta_v must be below lift_height, or nothing succeeds")
 

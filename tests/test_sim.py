@@ -78,6 +78,27 @@ def test_flat_slab_in_the_open_cannot_be_grasped(edge_scene, tablet):
     assert not best_axis_grasp(edge_scene, tablet, state)
 
 
+def test_success_is_the_papers_lift_and_turn_and_the_origin_shift_an_option():
+    """A keyboard gripped at its overhang on a slope rises 12 cm and turns 6 degrees in the
+    hand, carrying its origin 2.6 cm round the pads: a success by the paper's two criteria
+    (the default), "slipped" only with GraspConfig.max_slip 0.02 (a default pipeline's
+    grasp trial, replayed)."""
+    from preafford.geometry import make_object
+
+    scene, obj = make_scene("slope", 13), make_object("keyboard", 3)
+    state = ObjectState((0.57876, 0.06607, 0.78392), (0.99017, -0.12735, 0.01413, 0.05608))
+    action = Grasp((0.75940, 0.05304, 0.78889), (1.57172, -0.22076, -1.35173))
+    out = grasp(scene, obj, state, action)
+    assert out.success, out.reason
+    assert out.lift > DEFAULT_SIM.grasp.theta_v and out.rotation < DEFAULT_SIM.grasp.theta_r
+    assert out.slip > 0.02
+    strict = replace(DEFAULT_SIM, grasp=replace(DEFAULT_SIM.grasp, max_slip=0.02))
+    held = grasp(scene, obj, state, action, strict)
+    assert not held.success and held.cause == "slipped", held.reason
+    with pytest.raises(ValueError, match="max_slip"):
+        replace(DEFAULT_SIM.grasp, max_slip=-0.01)
+
+
 def test_push_off_the_edge_is_flagged(edge_scene, tablet):
     state = resting(tablet)
     rear = (-tablet.extents[0] / 2, 0.0, 0.75 + tablet.extents[2])

@@ -12,8 +12,9 @@
     Teleport to the pre-grasp pose (``pregrasp_distance`` back along the approach axis),
     checked collision-free; open fully; approach with a contact-force guard to the contact
     point and ``dive`` beyond it (so the pads close around material, not its skin); close; lift
-    by ``lift_height``; hold ``hold_time``. Success: the object rose more than theta_v,
-    rotated less than theta_r relative to the hand, and slipped less than ``max_slip``.
+    by ``lift_height``; hold ``hold_time``. Success (the paper's): the object rose more than
+    theta_v and rotated less than theta_r relative to the hand; with
+    ``GraspConfig.max_slip`` set, its origin also moved less than that in the hand.
 
 ``pivot(scene, obj, state, Pivot) -> (ObjectState, PivotOutcome)`` (extension, not in the
 paper)
@@ -139,7 +140,7 @@ class GraspOutcome:
     state_after: ObjectState  # object pose at the end of the hold
     lift: float  # object rise (m)
     rotation: float  # object rotation relative to the hand while lifted and held (rad)
-    slip: float  # object motion relative to the hand during lift and hold (m)
+    slip: float  # motion of the object's origin in the hand during lift and hold (m)
     approach_blocked: bool  # the contact guard stopped the approach early
     flags: Flags
     trajectory: Trajectory
@@ -152,7 +153,8 @@ class GraspOutcome:
         return _outcome_dict(self)
 
 
-#: GraspOutcome.cause values, in the order the checks run.
+#: GraspOutcome.cause values, in the order the checks run ("slipped" only with
+#: GraspConfig.max_slip set).
 GRASP_CAUSES = ("pose_collides", "blew_up", "no_lift", "turned", "slipped")
 
 
@@ -852,7 +854,7 @@ def grasp(
             cause = "no_lift"
         elif rot >= gc.theta_r:
             reason, cause = f"object turned {math.degrees(rot):.0f} deg in the hand", "turned"
-        elif slip >= gc.max_slip:
+        elif gc.max_slip is not None and slip >= gc.max_slip:
             reason, cause = f"object slipped {slip * 1000:.0f} mm in the hand", "slipped"
         else:
             success = True
