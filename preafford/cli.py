@@ -110,6 +110,13 @@ def collect(
     grasp_views: Annotated[
         int, typer.Option(help="Grasp trials: camera views recorded of each grasped state.")
     ] = 1,
+    paper_success: Annotated[
+        bool,
+        typer.Option(
+            help="Label grasps by the paper's lift and turn alone (default: also the "
+            "shipped model's 2 cm origin-shift check, CollectConfig.grasp_max_slip)."
+        ),
+    ] = False,
 ) -> None:
     """Collect grasp or pre-grasp trials into sharded, resumable storage."""
     from preafford.learning.collect import CollectConfig
@@ -139,6 +146,7 @@ def collect(
             feature_share=feature_share,
             grasp_views=grasp_views,
             **kw,
+            **({"grasp_max_slip": None} if paper_success else {}),
         )
         report = run(
             cfg, out, trials, start=start, workers=workers, backend=backend, address=address or None
@@ -266,6 +274,13 @@ def train_pregrasp_cmd(
     verified_gain_only: Annotated[
         bool, typer.Option(help="Only verified pushes keep a positive C1 target (needs --verify).")
     ] = False,
+    paper_success: Annotated[
+        bool,
+        typer.Option(
+            help="Verify by the paper's grasp success (lift and turn) alone, as grasps "
+            "collected with --paper-success are labelled."
+        ),
+    ] = False,
     workers: Annotated[int, typer.Option(help="Verification processes (0 = all cores).")] = 0,
     init: Annotated[
         str, typer.Option(help="Fine-tune: start from this pre-grasp module's weights.")
@@ -296,6 +311,7 @@ def train_pregrasp_cmd(
                 verify_successes=verify,
                 collision_check=collision_check,
                 verified_gain_only=verified_gain_only,
+                **({"verify_max_slip": None} if paper_success else {}),
             ),
             workers=workers,
         )

@@ -6,7 +6,7 @@ Units are SI throughout (m, s, kg, N, rad) unless a field name says otherwise.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -16,6 +16,17 @@ def _positive(obj: object, *names: str) -> None:
             raise ValueError(
                 f"{type(obj).__name__}.{n} must be a positive finite number, got {v!r}"
             )
+
+
+def check_max_slip(value: object, name: str) -> None:
+    """Raise unless ``value`` is a grasp success rule's max_slip: metres > 0, or None."""
+    if value is not None and not (
+        isinstance(value, int | float) and math.isfinite(value) and value > 0
+    ):
+        raise ValueError(
+            f"{name} must be a distance in metres > 0, or None (the paper's lift and turn), "
+            f"got {value!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -245,8 +256,7 @@ class GraspConfig:
             "max_contact_distance",
             "start_penetration",
         )
-        if self.max_slip is not None:
-            _positive(self, "max_slip")
+        check_max_slip(self.max_slip, "GraspConfig.max_slip")
         if self.theta_v >= self.lift_height:
             raise ValueError("GraspConfig.theta_v must be below lift_height, or nothing succeeds")
 
@@ -405,3 +415,17 @@ class SimConfig:
 
 
 DEFAULT_SIM = SimConfig()
+
+#: The grasp success rule of the CPU pipeline's training labels (GraspConfig.max_slip, m):
+#: the grasp trials' labels and the relay's verification grasps (CollectConfig.
+#: grasp_max_slip, RelayConfig.verify_max_slip). Stricter than the paper's lift and turn,
+#: which the evaluation counts: the shipped model was trained so (README, Grasp success).
+LABEL_MAX_SLIP = 0.02
+
+
+def labelling_sim(max_slip: float | None, sim: SimConfig = DEFAULT_SIM) -> SimConfig:
+    """``sim`` whose grasps succeed by ``max_slip`` (GraspConfig.max_slip; None: the
+    paper's lift and turn)."""
+    if max_slip == sim.grasp.max_slip:
+        return sim
+    return replace(sim, grasp=replace(sim.grasp, max_slip=max_slip))

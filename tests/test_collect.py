@@ -229,9 +229,9 @@ def test_a_grasp_trial_labels_several_grasps_of_one_state(tmp_path):
     state = ObjectState(tuple(s[:3]), tuple(s[3:]))
     scene = cached_scene(m["scene"], m["scene_seed"])
     obj = cached_object(m["category"], m["shape"])
-    for g in m["grasps"]:
-        out = grasp(scene, obj, state, Grasp(tuple(g["contact"]), tuple(g["euler"])))
-        assert out.success == g["success"]
+    for g in m["grasps"]:  # by the labels' success rule (CollectConfig.grasp_max_slip)
+        action = Grasp(tuple(g["contact"]), tuple(g["euler"]))
+        assert grasp(scene, obj, state, action, collect_mod.labelling(cfg)).success == g["success"]
     # Stats count actions, training sees every grasp of every state.
     st = stats([tmp_path / "d"])
     assert st["actions"] == 3 * st["valid"]
@@ -346,6 +346,30 @@ def test_a_dataset_refuses_to_resume_under_other_physics(tmp_path, monkeypatch):
     monkeypatch.setattr(collect_mod, "DEFAULT_SIM", sim)
     report = collect(cfg, tmp_path / "d", 2, workers=1, progress=False)
     assert (report.already_done, report.collected) == (1, 1)
+
+
+def test_the_labels_grasp_success_rule_is_recorded_and_never_mixed(tmp_path):
+    """Grasp labels follow CollectConfig.grasp_max_slip (the shipped model's rule by
+    default, None for the paper's lift and turn); the manifest's physics record it, and
+    a dataset labelled by one rule refuses trials labelled by the other."""
+    from dataclasses import replace
+
+    from preafford.config import LABEL_MAX_SLIP
+
+    cfg = CollectConfig(kind="grasp", grasps_per_state=1, **SMALL)
+    collect(cfg, tmp_path / "d", 1, workers=1, progress=False)
+    recorded = json.loads((tmp_path / "d" / "dataset.json").read_text())["sim"]["grasp"]
+    assert recorded["max_slip"] == LABEL_MAX_SLIP
+    with pytest.raises(DatasetError, match="different configuration"):
+        collect(replace(cfg, grasp_max_slip=None), tmp_path / "d", 2, workers=1, progress=False)
+    assert len(TrialStore(tmp_path / "d")) == 1
+    args = ["collect", "grasp", "--out", str(tmp_path / "p"), "--trials", "1", "--points", "256"]
+    done = CliRunner().invoke(app, [*args, "--workers", "1", "--paper-success"])
+    assert done.exit_code == 0, done.output
+    paper = json.loads((tmp_path / "p" / "dataset.json").read_text())["sim"]["grasp"]
+    assert paper["max_slip"] is None
+    with pytest.raises(ValueError, match="grasp_max_slip must be a distance"):
+        CollectConfig(kind="grasp", grasp_max_slip=0.0)
 
 
 def test_fitted_pushes_carry_the_object_onto_the_edge():

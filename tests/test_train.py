@@ -252,17 +252,27 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
         train_pregrasp(
             [datasets / "pre"], other / "module", tmp_path / "pre", tiny("push"), progress=False
         )
-    # ... and so would labels whose c2_hat was computed by another rule.
-    assert stored["c2_rule"] == {"top_points": 10, "proposals": 10, "collision_check": False}
-    with pytest.raises(ValueError, match=r"another c2_hat rule \(collision_check=False; now"):
-        train_pregrasp(
-            [datasets / "pre"],
-            out / "module",
-            tmp_path / "pre",
-            tiny("push"),
-            RelayConfig(collision_check=True),
-            progress=False,
-        )
+    # ... and so would labels whose c2_hat was computed, or whose pushes would be
+    # verified, by another rule.
+    assert stored["c2_rule"] == {
+        "top_points": 10,
+        "proposals": 10,
+        "collision_check": False,
+        "verify_max_slip": 0.02,
+    }
+    for changed, said in (
+        (RelayConfig(collision_check=True), "collision_check=False; now collision_check=True"),
+        (RelayConfig(verify_max_slip=None), "verify_max_slip=0.02; now verify_max_slip=None"),
+    ):
+        with pytest.raises(ValueError, match=rf"another c2_hat or verification rule \({said}\)"):
+            train_pregrasp(
+                [datasets / "pre"],
+                out / "module",
+                tmp_path / "pre",
+                tiny("push"),
+                changed,
+                progress=False,
+            )
 
 
 def test_relay_c2_hat_with_the_collision_check_zeroes_grasps_through_observed_points():

@@ -38,7 +38,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from preafford.config import DEFAULT_SIM
+from preafford.config import DEFAULT_SIM, LABEL_MAX_SLIP, SimConfig, check_max_slip, labelling_sim
 from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
 from preafford.learning.dataset import view_prefix
 from preafford.sim import grasp, observe, pivot, place, push
@@ -174,6 +174,11 @@ class CollectConfig:
     pivot_scripted_share: float = 0.5
     #: Pre-grasp placement: distance range (m) of the object from the feature.
     feature_distance: tuple[float, float] = (0.0, 0.25)
+    #: The grasps' success rule for the labels (GraspConfig.max_slip, m): the object's
+    #: origin must also move less than this in the hand. The default is the rule the
+    #: shipped model was trained with (config.LABEL_MAX_SLIP); None: the paper's lift and
+    #: turn alone, which the evaluation counts. Recorded with the physics of every kind.
+    grasp_max_slip: float | None = LABEL_MAX_SLIP
     #: The success share training aims for; reported by `data stats` and used to
     #: reweight classes at training time (paper: 10k successes to 30k failures).
     target_success_share: float = 0.25
@@ -258,6 +263,7 @@ class CollectConfig:
         lo, hi = self.feature_distance
         if not 0.0 <= lo <= hi:
             raise ValueError("CollectConfig.feature_distance must satisfy 0 <= lo <= hi")
+        check_max_slip(self.grasp_max_slip, "CollectConfig.grasp_max_slip")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -284,8 +290,15 @@ ADDED_FIELDS = (
     "loop_policy",
     "loop_pushes",
     "grasp_views",
+    "grasp_max_slip",
 )
 ADDED_DEFAULTS = {f.name: f.default for f in fields(CollectConfig) if f.name in ADDED_FIELDS}
+
+
+def labelling(cfg: CollectConfig) -> SimConfig:
+    """The physics the trials run with: DEFAULT_SIM with the labels' grasp success rule
+    (CollectConfig.grasp_max_slip)."""
+    return labelling_sim(cfg.grasp_max_slip, DEFAULT_SIM)
 
 
 @lru_cache(maxsize=512)
@@ -642,7 +655,7 @@ def _grasp_record(
     ]
     grasps = []
     for sampler, idx, action, score in drawn:
-        out = grasp(scene, obj, state, action)
+        out = grasp(scene, obj, state, action, labelling(cfg))
         grasps.append(
             {
                 "sampler": sampler,
@@ -1068,7 +1081,7 @@ def collect(
             raise ValueError(f"proposal model {model!r}: {exc}") from exc
     workers = workers or os.cpu_count() or 1
     out = Path(out)
-    init_dataset(out, cfg.kind, cfg.to_dict(), ADDED_DEFAULTS, sim=asdict(DEFAULT_SIM))
+    init_dataset(out, cfg.kind, cfg.to_dict(), ADDED_DEFAULTS, sim=asdict(labelling(cfg)))
     wanted = list(range(start, start + trials))
     todo = missing_indices(out, wanted)
     # Shards are aligned to multiples of shard_size so reruns fill the same slots.

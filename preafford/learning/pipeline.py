@@ -23,6 +23,7 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from preafford.config import LABEL_MAX_SLIP
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.pointnet2 import PointNet2Config
@@ -100,6 +101,10 @@ class PipelineConfig:
     fitted_feature_share: float = 0.6
     fitted_share: float = 0.7
     relay: RelayConfig = field(default_factory=RelayConfig)
+    #: The success rule of every grasp that labels data (CollectConfig.grasp_max_slip of
+    #: each collection; the relay's verify_max_slip must match): the CPU presets keep the
+    #: shipped model's (config.LABEL_MAX_SLIP), the paper preset the paper's (None).
+    label_max_slip: float | None = LABEL_MAX_SLIP
     #: The inference settings written with the policy (its policy.json): what
     #: PreAffordPolicy.load() plans with. PolicyConfig's defaults are the paper's.
     policy: PolicyConfig = field(default_factory=PolicyConfig)
@@ -128,6 +133,12 @@ class PipelineConfig:
             raise ValueError("PipelineConfig.grasp_views must be >= 1 (1: one view per state)")
         if self.onpolicy_rounds < 1:
             raise ValueError("PipelineConfig.onpolicy_rounds must be >= 1 (0 trials skip them)")
+        if self.relay.verify_max_slip != self.label_max_slip:
+            raise ValueError(
+                f"PipelineConfig.relay.verify_max_slip ({self.relay.verify_max_slip}) must equal "
+                f"label_max_slip ({self.label_max_slip}): the relay verifies pushes by the rule "
+                "the grasp module learned"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -252,7 +263,8 @@ PRESETS: dict[str, PipelineConfig] = {
         n_points=8192,
         grasp_train=train_config("grasp", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
         pregrasp_train=train_config("push", 30000, 5000, PointNet2Config.paper(), 32, *PAPER_HEADS),
-        relay=RelayConfig(top_points=20, proposals=20, unsafe_reward=0.0),
+        relay=RelayConfig(top_points=20, proposals=20, unsafe_reward=0.0, verify_max_slip=None),
+        label_max_slip=None,
     ),
 }
 
@@ -309,8 +321,11 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         n_points=cfg.n_points,
         pivot_share=cfg.grasp_pivot_share,
         grasp_views=cfg.grasp_views,
+        grasp_max_slip=cfg.label_max_slip,
     )
-    pcfg = CollectConfig(kind="pregrasp", seed=cfg.seed, n_points=cfg.n_points)
+    pcfg = CollectConfig(
+        kind="pregrasp", seed=cfg.seed, n_points=cfg.n_points, grasp_max_slip=cfg.label_max_slip
+    )
     stage(
         "collect_grasp",
         lambda: collect(
@@ -443,6 +458,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             seed=cfg.seed,
             n_points=cfg.n_points,
             feature_share=cfg.pivot_feature_share,
+            grasp_max_slip=cfg.label_max_slip,
         )
         stage(
             "collect_pivot",

@@ -51,6 +51,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from preafford.config import LABEL_MAX_SLIP, check_max_slip, labelling_sim
 from preafford.learning.checkpoint import checkpoint_paths, load_module, save_module
 from preafford.learning.dataset import PREGRASP_ACTIONS, TrialStore, view_prefix
 from preafford.learning.networks import (
@@ -142,10 +143,15 @@ class RelayConfig:
     #: AUC on successful pushes rose from 0.64 to 0.69, but Ours fell from 40.0 / 25.0 %
     #: to 29.3 / 21.7 % (seed 0; seed 1: 24.0 / 20.0 -> 22.7 / 10.0). False: eq. 8.
     verified_gain_only: bool = False
+    #: The verification grasp's success rule (GraspConfig.max_slip, m; see
+    #: CollectConfig.grasp_max_slip): the default is the rule the shipped model was
+    #: trained with (config.LABEL_MAX_SLIP); None: the paper's lift and turn alone.
+    verify_max_slip: float | None = LABEL_MAX_SLIP
 
     def __post_init__(self) -> None:
         if self.top_points < 1 or self.proposals < 1:
             raise ValueError("RelayConfig.top_points and proposals must be >= 1")
+        check_max_slip(self.verify_max_slip, "RelayConfig.verify_max_slip")
         if self.verified_gain_only and not self.verify_successes:
             raise ValueError(
                 "RelayConfig.verified_gain_only needs verify_successes=True: without the "
@@ -157,10 +163,11 @@ class RelayConfig:
             )
 
 
-#: The RelayConfig fields that change a relay label's c2_hat (a labels file made with
-#: others is not resumed), and their value in files written before they were stored.
-C2_RULE_FIELDS = ("top_points", "proposals", "collision_check")
-LEGACY_C2_RULE = {"collision_check": False}
+#: The RelayConfig fields that change a relay label (its c2_hat, or the verification's
+#: grasp rule; a labels file made with others is not resumed), and their value in files
+#: written before they were stored.
+C2_RULE_FIELDS = ("top_points", "proposals", "collision_check", "verify_max_slip")
+LEGACY_C2_RULE = {"collision_check": False, "verify_max_slip": LABEL_MAX_SLIP}
 #: Regression losses of a value critic (TrainConfig.value_loss).
 VALUE_LOSSES = {
     "l1": lambda raw, y: (raw - y).abs().mean(),
@@ -953,6 +960,7 @@ class _VerifyJob:
     dirs: tuple[str, ...]
     grasp_model: str
     n_points: int
+    max_slip: float | None
 
 
 @lru_cache(maxsize=2)
@@ -976,7 +984,8 @@ def verify_push(job: _VerifyJob, position: int) -> tuple[int, bool]:
         seed = VERIFY_SEED + int(m["index"])
         obs = observe(scene, obj, state, seed=seed, config=CameraConfig(n_points=job.n_points))
         best = proposal_grasps(job.grasp_model, obs, 1)
-        ok = bool(best) and grasp(scene, obj, state, best[0][1]).success
+        sim = labelling_sim(job.max_slip)
+        ok = bool(best) and grasp(scene, obj, state, best[0][1], sim).success
     except ValueError:  # no view of the object, a grasp off its surface: not graspable
         ok = False
     return int(m["index"]), ok
@@ -1004,7 +1013,9 @@ def verify_successes(
     if not todo:
         return labels
     by_index = {r["index"]: r for r in todo}
-    job = _VerifyJob(tuple(str(d) for d in dirs), str(grasp_model), cfg.verify_points)
+    job = _VerifyJob(
+        tuple(str(d) for d in dirs), str(grasp_model), cfg.verify_points, cfg.verify_max_slip
+    )
     workers = workers or os.cpu_count() or 1
     results = _local_results(job, [position[r["index"]] for r in todo], workers, verify_push)
     bar = tqdm(total=len(todo), desc="verify pushes", disable=not progress)
@@ -1101,7 +1112,7 @@ def train_pregrasp(
         changed = [k for k, v in rule.items() if had.get(k, v) != v]
         if changed:
             raise ValueError(
-                f"{labels_file} holds relay labels made with another c2_hat rule "
+                f"{labels_file} holds relay labels made with another c2_hat or verification rule "
                 f"({', '.join(f'{k}={had[k]}' for k in changed)}; now "
                 f"{', '.join(f'{k}={rule[k]}' for k in changed)}); use a new --out"
             )
