@@ -355,7 +355,9 @@ def test_verification_executes_the_grasp_and_refutes_failed_successes(
     assert {r["index"] for r in labels if r["success"]} == {r["index"] for r in checked}
     store = TrialStore([datasets / "pre"])
     pos = {m["index"]: i for i, m in enumerate(store.meta)}
-    job = train_mod._VerifyJob((str(datasets / "pre"),), str(out / "module"), 512)
+    job = train_mod._VerifyJob(
+        (str(datasets / "pre"),), str(out / "module"), 512, cfg.verify_max_slip
+    )
     for r in checked:  # the grasp really was executed in the simulator: same outcome again
         assert verify_push(job, pos[r["index"]]) == (r["index"], r["verified"])
         meta = store.meta[pos[r["index"]]]
