@@ -63,6 +63,10 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     ft2 = json.loads((out / "grasp_onpolicy2" / "metrics.json").read_text())
     assert ft2["config"]["init"] == str(out / "grasp_onpolicy" / "module")
     assert ft2["trials"] == 12
+    # Every collection labels its grasps by the pipeline's rule (recorded with its physics).
+    for data in (out / "data").iterdir():
+        sim = json.loads((data / "dataset.json").read_text())["sim"]
+        assert sim["grasp"]["max_slip"] == cfg.label_max_slip, data.name
     # The relay and the policy use the last fine-tuned grasp module.
     pre = json.loads((out / "pregrasp" / "metrics.json").read_text())
     assert pre["grasp_model"] == str(out / "grasp_onpolicy2" / "module")
@@ -158,6 +162,9 @@ def test_fitted_push_shares_are_checked_when_the_config_is_built():
         replace(PRESETS["small"], fitted_trials=-1)
     with pytest.raises(ValueError, match="grasp_views must be >= 1"):
         replace(PRESETS["small"], grasp_views=0)
+    # The relay verifies pushes by the rule the grasp labels were made with.
+    with pytest.raises(ValueError, match=r"verify_max_slip \(0.02\) must equal label_max_slip"):
+        replace(PRESETS["small"], label_max_slip=None)
 
 
 def test_the_default_preset_writes_the_shipped_policys_settings_and_the_paper_its_own():
@@ -184,6 +191,10 @@ def test_cpu_presets_change_the_relay_and_the_papers_keeps_eq_8():
     paper = PRESETS["paper"]
     assert not paper.relay.verify_successes and paper.relay.unsafe_reward == 0.0
     assert paper.pregrasp_train.value_loss == "l1"
+    # The CPU presets label grasps as the shipped model was trained; the paper's preset by
+    # the paper's lift and turn.
+    assert PRESETS["small"].label_max_slip == PRESETS["default"].label_max_slip == 0.02
+    assert paper.label_max_slip is None and paper.relay.verify_max_slip is None
 
 
 def _run(cfg: PipelineConfig, tmp_path):
