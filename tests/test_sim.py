@@ -83,6 +83,7 @@ def test_success_is_the_papers_lift_and_turn_and_the_origin_shift_an_option():
     hand, carrying its origin 2.6 cm round the pads: a success by the paper's two criteria
     (the default), "slipped" only with GraspConfig.max_slip 0.02 (a default pipeline's
     grasp trial, replayed)."""
+    from preafford.config import labelling_sim
     from preafford.geometry import make_object
 
     scene, obj = make_scene("slope", 13), make_object("keyboard", 3)
@@ -92,8 +93,7 @@ def test_success_is_the_papers_lift_and_turn_and_the_origin_shift_an_option():
     assert out.success, out.reason
     assert out.lift > DEFAULT_SIM.grasp.theta_v and out.rotation < DEFAULT_SIM.grasp.theta_r
     assert out.slip > 0.02
-    strict = replace(DEFAULT_SIM, grasp=replace(DEFAULT_SIM.grasp, max_slip=0.02))
-    held = grasp(scene, obj, state, action, strict)
+    held = grasp(scene, obj, state, action, labelling_sim(0.02))
     assert not held.success and held.cause == "slipped", held.reason
     with pytest.raises(ValueError, match="max_slip"):
         replace(DEFAULT_SIM.grasp, max_slip=-0.01)
