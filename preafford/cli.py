@@ -337,6 +337,13 @@ def pipeline(
         int,
         typer.Option(help="Camera views recorded of each grasped state (0: the preset's)."),
     ] = 0,
+    paper_success: Annotated[
+        bool,
+        typer.Option(
+            help="Label grasps and verify the relay by the paper's lift and turn alone "
+            "(the CPU presets also use the shipped model's 2 cm origin-shift check)."
+        ),
+    ] = False,
 ) -> None:
     """Collect, train both modules with relay, and write a policy to OUT/policy."""
     import shutil
@@ -352,6 +359,8 @@ def pipeline(
             cfg = replace(cfg, pivot_trials=pivot_trials)
         if grasp_views:  # several views per grasped state (1 in every preset)
             cfg = replace(cfg, grasp_views=grasp_views)
+        if paper_success:  # the paper's grasp success labels every stage (paper preset's)
+            cfg = replace(cfg, label_max_slip=None, relay=replace(cfg.relay, verify_max_slip=None))
         summary = run_pipeline(cfg, out, workers=workers)
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -207,6 +207,11 @@ class PolicyConfig:
     #: The drop check's margin (m): the carried centroid must stay this far short of a
     #: pit's lip (preafford.sim.screen.DROP_MARGIN, where its choice is written down).
     drop_margin: float = DROP_MARGIN
+    #: The drop check reads a carried point as over empty space where the observing
+    #: camera saw the scene behind it (preafford.sim.screen.seen_through), not by its
+    #: nearest seen scene point alone: a slot's lip hides the floor next to it (off: on
+    #: four validation seeds' slot and multi episodes it changed nothing; README).
+    drop_see_through: bool = False
     #: The screen also passes over pushes that press the object against a wall seen in
     #: its way (the hazard "jams", preafford.sim.screen.jam_shift; not in the paper).
     jam_screen: bool = True
@@ -945,6 +950,7 @@ class PreAffordPolicy:
             drop_check=self.config.drop_screen,
             jam_check=self.config.jam_screen,
             drop_margin=self.config.drop_margin,
+            camera=obs.camera_position if self.config.drop_see_through else None,
         )
 
     def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:

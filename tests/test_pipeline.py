@@ -215,3 +215,28 @@ def test_pipeline_cli_refuses_negative_pivot_trials_before_running(tmp_path):
     assert result.exit_code == 2
     assert "pivot_trials and pivot_steps must be >= 0" in result.output
     assert not out.exists()  # nothing collected
+
+
+def test_pipeline_cli_paper_success_labels_every_stage_by_the_papers_rule(tmp_path, monkeypatch):
+    """``pipeline --paper-success`` runs the preset with the paper's grasp success for the
+    grasp labels and the relay's verification alike (the config refuses a mix)."""
+    from typer.testing import CliRunner
+
+    import preafford.learning.pipeline as pipeline
+    from preafford.cli import app
+
+    seen = []
+
+    def capture(cfg, out, workers=0):
+        seen.append(cfg)
+        raise ValueError("stopped before collecting")
+
+    monkeypatch.setattr(pipeline, "run_pipeline", capture)
+    base = ["pipeline", "--config", "small", "--out", str(tmp_path / "run")]
+    for flag, rule in (([], 0.02), (["--paper-success"], None)):
+        result = CliRunner().invoke(app, [*base, *flag])
+        assert result.exit_code == 2 and "stopped before collecting" in result.output
+        assert seen[-1].label_max_slip == rule and seen[-1].relay.verify_max_slip == rule
+        assert (
+            replace(seen[-1], label_max_slip=0.02, relay=PRESETS["small"].relay) == PRESETS["small"]
+        )

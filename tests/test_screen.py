@@ -242,6 +242,57 @@ def test_box_that_tips_in_on_the_way_across_is_a_drop(slot):
     assert out.state_after.position[2] < state.position[2] - 0.015  # tipped into the slot
 
 
+def test_camera_sees_through_the_slot_but_not_the_table_or_under_the_object(slot):
+    """seen_through: rays through points over the slot's middle meet its floor far behind
+    them; rays through table points meet the table there; under the object nothing is
+    seen (the object hides it), which is no evidence either way."""
+    from preafford.sim.screen import seen_through
+
+    f = slot.feature("slot")
+    lip, width = f.entry[0], f.region.half_size[0] * 2
+    obj = _box(0.13, 0.07, "short")
+    state = resting(obj, x=lip - 0.15)
+    ys = np.linspace(-0.3, 0.3, 31)
+    for view in range(3):
+        obs = observe(slot, obj, state, view)
+        scene = obs.points[~obs.is_object]
+        table_z = float(np.median(scene[np.abs(scene[:, 0] - (lip - 0.05)) < 0.02, 2]))
+
+        def across(x: float, ys=ys, z=table_z) -> np.ndarray:
+            return np.column_stack([np.full_like(ys, x), ys, np.full_like(ys, z)])
+
+        cam = obs.camera_position
+        assert seen_through(scene, cam, across(lip + width / 2)).mean() > 0.9
+        assert not seen_through(scene, cam, across(lip - 0.05)).any()
+        under = np.array([[state.position[0], state.position[1], table_z]])
+        assert not seen_through(scene, cam, under).any()
+
+
+def test_the_lip_hides_the_floor_beside_it_and_the_camera_sees_the_drop(slot):
+    """The slot's lip hides the part of its floor next to it, so the nearest seen scene
+    point there is the lip's top: read by it, a box 1.8 times as long as the slot is wide,
+    pushed until its centre is over the lip, is held by support that is not there and
+    passes. Read with the camera, the rays through that part of its path meet the floor
+    far behind, and it is a drop, as the simulator shows: the box tips into the slot."""
+    width = slot.feature("slot").region.half_size[0] * 2
+    obj = _box(1.8 * width, 0.12, "medium")
+    state, action = _across_the_lip(slot, obj, past=0.0)
+    obs = observe(slot, obj, state, 1)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    assert push_hazard(*args) == ""
+    assert push_hazard(*args, camera=obs.camera_position) == "drops"
+    # The policy's screen reads with its observation's camera where the option is on.
+    from preafford.policy import PreAffordPolicy
+
+    policy = PreAffordPolicy.load()
+    assert not policy.config.drop_see_through  # measured and not adopted (README)
+    assert policy.push_hazard(obs, action.contact, action.displacement) == ""
+    seeing = policy.with_config(drop_see_through=True)
+    assert seeing.push_hazard(obs, action.contact, action.displacement) == "drops"
+    _, out = push(slot, obj, state, action)
+    assert out.state_after.position[2] < state.position[2] - 0.015  # tipped into the slot
+
+
 def test_short_push_before_the_lip_is_not_called_a_drop(slot):
     """A short object pushed to just short of the lip stays on the table; the pit seen
     beside it does not make every push near the slot a drop."""

@@ -106,6 +106,22 @@ DROP_STEP = 0.02
 DROP_POINTS = 256
 #: ... in this many horizontal directions (a slot's lip may lie at any angle to the push).
 DROP_AXES = 16
+#: With the camera's position known, a carried point is over empty space where the camera
+#: saw the scene behind it (:func:`seen_through`): every observed scene point within
+#: SEE_THROUGH_RADIUS (m) of the ray from the camera through it lies more than
+#: SEE_THROUGH_DEPTH (m) farther along that ray. The radius is about 1.5 times the spacing
+#: of the observed points (at 0.015 m a third of the rays over a slot met none); one
+#: table point near the ray is enough to read it as not seen through. The depth is past
+#: the ~0.035 m a ray 0.025 m from a point runs on before it meets a table seen at 35
+#: degrees, and short of a slot's 0.10 m.
+SEE_THROUGH_RADIUS = 0.025
+SEE_THROUGH_DEPTH = 0.04
+#: Up to this many scene points near each ray are compared (the nearest to it).
+SEE_THROUGH_NEIGHBOURS = 8
+#: With the camera known, a carried point is held only where the support also reaches
+#: this far (m) behind it along the push: the top of a far lip's face, seen behind the
+#: slot, reads as level, and a front end arriving over it is held only once it is on it.
+DROP_BITE = DROP_STEP
 #: Scene points up to this (m) above the object's lowest point are met and ridden over (a
 #: ramp's foot, sunk into the table, rises from 0 here); a face the object first meets
 #: higher than this stops it (a wall).
@@ -189,12 +205,38 @@ def _carry_steps(obj_points: np.ndarray, length: float) -> tuple[np.ndarray, np.
     return outline, np.linspace(0.0, length, max(2, math.ceil(length / DROP_STEP) + 1))
 
 
+def seen_through(scene_points: np.ndarray, camera: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Whether the camera at ``camera`` saw the scene behind each ``query`` point (M, 3):
+    the scene points near the ray through it (within SEE_THROUGH_RADIUS of it) all lie
+    more than SEE_THROUGH_DEPTH beyond it, so the point is empty space. False where no
+    scene point is seen near the ray (the object hides it, or it is outside the crop):
+    nothing to tell."""
+    camera = np.asarray(camera, float)
+    rays = scene_points - camera
+    depth = np.linalg.norm(rays, axis=1)
+    to_query = np.asarray(query, float) - camera
+    q_depth = np.linalg.norm(to_query, axis=1)
+    # Unit directions: their chord distance is the angle, radius / depth across the ray.
+    tree = cKDTree(rays / depth[:, None])
+    angle = SEE_THROUGH_RADIUS / q_depth
+    dist, idx = tree.query(
+        to_query / q_depth[:, None],
+        k=min(SEE_THROUGH_NEIGHBOURS, len(scene_points)),
+        distance_upper_bound=float(angle.max()),
+    )
+    dist, idx = dist.reshape(len(query), -1), idx.reshape(len(query), -1)
+    near = dist <= angle[:, None]
+    front = np.where(near, np.append(depth, np.inf)[np.minimum(idx, len(depth))], np.inf)
+    return near.any(axis=1) & (front.min(axis=1) > q_depth + SEE_THROUGH_DEPTH)
+
+
 def drop_beyond(
     scene_points: np.ndarray,
     obj_points: np.ndarray,
     u: np.ndarray,
     length: float,
     margin: float = DROP_MARGIN,
+    camera: np.ndarray | None = None,
 ) -> float:
     """How far (m) the object's centroid, carried along the unit vector ``u`` (xy) up to
     ``length``, comes past the support at the object's level, at worst along the way
@@ -210,7 +252,13 @@ def drop_beyond(
     (it rests there), and every carried pose is read with that correction: the resting
     pose itself then reads exactly ``margin`` short, and only a push that carries the
     centroid farther out along that axis comes closer. Without it, every push of an
-    object resting near a slot's lip, away from the slot too, read as a drop."""
+    object resting near a slot's lip, away from the slot too, read as a drop.
+
+    With ``camera`` (the observing camera's position), a carried point the camera saw
+    the scene behind (:func:`seen_through`) is not held whatever its nearest scene point
+    is: a slot's lip hides the part of its floor next to it, and the nearest-point reading
+    carried the lip's level some 0.06 m out over the slot, so a push whose centroid
+    passed the lip there read as supported and dropped the object in."""
     bottom = float(obj_points[:, 2].min())
     centre = obj_points[:, :2].mean(axis=0)
     reach = SUPPORT_RADIUS + length
@@ -224,7 +272,16 @@ def drop_beyond(
     outline, shifts = _carry_steps(obj_points, length)
     carried = outline[None] - centre + shifts[:, None, None] * u[:2]  # about the start centre
     nearest = cKDTree(near[:, :2] - centre).query(carried.reshape(-1, 2))[1]
-    held = level[nearest].reshape(carried.shape[:2])
+    held = level[nearest]
+    if camera is not None:
+        # Held where the camera did not see through the point, nor DROP_BITE behind it.
+        flat = carried.reshape(-1, 2) + centre
+        behind = flat - DROP_BITE * u[:2]
+        points = np.column_stack([np.vstack([flat, behind]), np.full(2 * len(flat), bottom)])
+        through = seen_through(scene_points, camera, points).reshape(2, -1)
+        back = level[cKDTree(near[:, :2] - centre).query(behind - centre)[1]]
+        held &= ~through[0] & ~through[1] & back
+    held = held.reshape(carried.shape[:2])
     turn = math.atan2(u[1], u[0]) + np.arange(DROP_AXES) * (2 * math.pi / DROP_AXES)
     axes = np.stack([np.cos(turn), np.sin(turn)], axis=1)  # the first along u
     worst = -math.inf
@@ -352,12 +409,14 @@ def push_hazard(
     drop_check: bool = True,
     jam_check: bool = True,
     drop_margin: float = DROP_MARGIN,
+    camera: np.ndarray | None = None,
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
     land (see SUPPORT_MARGIN), ``drop_margin`` (m) how far short of a pit's lip it must
     stay (DROP_MARGIN); ``drop_check`` / ``jam_check`` False skip ``"drops"`` /
-    ``"jams"``."""
+    ``"jams"``; ``camera`` (the observing camera's position) lets the drop check tell
+    empty space the camera saw through from hidden support (:func:`drop_beyond`)."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
@@ -373,8 +432,9 @@ def push_hazard(
         -support_margin
     ):
         return "falls"
-    if drop_check and len(scene) and drop_beyond(scene, obj, u, length, drop_margin) > -drop_margin:
-        return "drops"
+    if drop_check and len(scene):
+        if drop_beyond(scene, obj, u, length, drop_margin, camera) > -drop_margin:
+            return "drops"
     if jam_check and len(scene) and jam_shift(scene, obj, u, length) < length:
         return "jams"
     return ""
