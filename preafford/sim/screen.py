@@ -110,10 +110,10 @@ DROP_AXES = 16
 #: saw the scene behind it (:func:`seen_through`): every observed scene point within
 #: SEE_THROUGH_RADIUS (m) of the ray from the camera through it lies more than
 #: SEE_THROUGH_DEPTH (m) farther along that ray. The radius is about 1.5 times the spacing
-#: of the observed points (at 0.015 m a third of the rays over a slot met none); one
-#: table point near the ray is enough to read it as not seen through. The depth is past
-#: the ~0.035 m a ray 0.025 m from a point runs on before it meets a table seen at 35
-#: degrees, and short of a slot's 0.10 m.
+#: of the observed points (at 0.015 m, 6 of 15 rays through a slot's far half met none in
+#: a replayed view); one table point near the ray is enough to read it as not seen
+#: through. The depth is past the ~0.035 m a ray 0.025 m from a point runs on before it
+#: meets a table seen at 35 degrees, and short of a slot's 0.10 m.
 SEE_THROUGH_RADIUS = 0.025
 SEE_THROUGH_DEPTH = 0.04
 #: Up to this many scene points near each ray are compared (the nearest to it).
@@ -271,15 +271,15 @@ def drop_beyond(
         return -math.inf
     outline, shifts = _carry_steps(obj_points, length)
     carried = outline[None] - centre + shifts[:, None, None] * u[:2]  # about the start centre
-    nearest = cKDTree(near[:, :2] - centre).query(carried.reshape(-1, 2))[1]
-    held = level[nearest]
+    ground = cKDTree(near[:, :2] - centre)
+    held = level[ground.query(carried.reshape(-1, 2))[1]]
     if camera is not None:
         # Held where the camera did not see through the point, nor DROP_BITE behind it.
         flat = carried.reshape(-1, 2) + centre
         behind = flat - DROP_BITE * u[:2]
         points = np.column_stack([np.vstack([flat, behind]), np.full(2 * len(flat), bottom)])
         through = seen_through(scene_points, camera, points).reshape(2, -1)
-        back = level[cKDTree(near[:, :2] - centre).query(behind - centre)[1]]
+        back = level[ground.query(behind - centre)[1]]
         held &= ~through[0] & ~through[1] & back
     held = held.reshape(carried.shape[:2])
     turn = math.atan2(u[1], u[0]) + np.arange(DROP_AXES) * (2 * math.pi / DROP_AXES)
