@@ -226,7 +226,8 @@ def seen_through(scene_points: np.ndarray, camera: np.ndarray, query: np.ndarray
     )
     dist, idx = dist.reshape(len(query), -1), idx.reshape(len(query), -1)
     near = dist <= angle[:, None]
-    front = np.where(near, np.append(depth, np.inf)[np.minimum(idx, len(depth))], np.inf)
+    # A missing neighbour has index len(depth): it reads the appended inf.
+    front = np.where(near, np.append(depth, np.inf)[idx], np.inf)
     return near.any(axis=1) & (front.min(axis=1) > q_depth + SEE_THROUGH_DEPTH)
 
 
