@@ -210,8 +210,8 @@ class PolicyConfig:
     #: The drop check reads a carried point as over empty space where the observing
     #: camera saw the scene behind it (preafford.sim.screen.seen_through), not by its
     #: nearest seen scene point alone: a slot's lip hides the floor next to it (off: on
-    #: six validation seeds' slot and multi episodes its gains were within the noise,
-    #: README, Evaluation, "Measured and not adopted").
+    #: the slot episodes of nine validation seeds and the multi ones of five, its gains
+    #: were within the noise; README, Evaluation, "Measured and not adopted").
     drop_see_through: bool = False
     #: The screen also passes over pushes that press the object against a wall seen in
     #: its way (the hazard "jams", preafford.sim.screen.jam_shift; not in the paper).
