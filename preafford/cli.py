@@ -281,6 +281,13 @@ def train_pregrasp_cmd(
             "collected with --paper-success are labelled."
         ),
     ] = False,
+    min_proposal_pushes: Annotated[
+        int,
+        typer.Option(
+            help="P1 learns from at least this many training pushes: the best-rewarded safe "
+            "ones top up the successes."
+        ),
+    ] = 256,
     workers: Annotated[int, typer.Option(help="Verification processes (0 = all cores).")] = 0,
     init: Annotated[
         str, typer.Option(help="Fine-tune: start from this pre-grasp module's weights.")
@@ -311,6 +318,7 @@ def train_pregrasp_cmd(
                 verify_successes=verify,
                 collision_check=collision_check,
                 verified_gain_only=verified_gain_only,
+                min_proposal_pushes=min_proposal_pushes,
                 **({"verify_max_slip": None} if paper_success else {}),
             ),
             workers=workers,

@@ -9,15 +9,18 @@ import numpy as np
 import pytest
 import torch
 from conftest import TINY_BACKBONE
+from safetensors.torch import load_file
 
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.dataset import TrialStore
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.train import (
+    Example,
     RelayConfig,
     TrainConfig,
     push_penalty,
     push_reward,
+    top_up_successes,
     train_grasp,
     train_pregrasp,
 )
@@ -99,6 +102,14 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(datasets, tmp_path, monk
     summary = train_grasp([datasets / "grasp"], tmp_path / "r", tiny("grasp"), progress=False)
     assert json.loads((tmp_path / "r" / "train_state.json").read_text())["state"]["stage"] == "done"
     assert "critic_accuracy" in summary["metrics"]
+    # The checkpoint holds the generators too: the resumed run draws the batches and the
+    # proposal noise the uninterrupted one did, so it ends with the same weights.
+    whole, _ = grasp_run
+    resumed = load_file(tmp_path / "r" / "module" / "weights.safetensors")
+    reference = load_file(whole / "module" / "weights.safetensors")
+    assert resumed.keys() == reference.keys()
+    assert all(torch.equal(resumed[k], reference[k]) for k in reference)
+    assert summary["metrics"] == grasp_run[1]["metrics"]
 
 
 def test_a_changed_config_is_not_resumed(datasets, grasp_run):
@@ -222,6 +233,54 @@ def test_verified_gain_only_keeps_positive_targets_for_verified_pushes_alone():
         RelayConfig(verified_gain_only=True)
 
 
+def _push_example(shape: int, reward: float, success: bool) -> Example:
+    xyz = np.zeros((4, 3), np.float32)
+    return Example(
+        xyz, xyz, np.ones(4, bool), [0], [[0.1, 0.0]], [reward], [success], ("cat", shape)
+    )
+
+
+def test_top_up_successes_adds_best_rewarded_safe_training_pushes_only():
+    # Shapes 0-3 train, shape 4 is held out (VAL_MODULO 5).
+    examples = [
+        _push_example(0, 0.5, True),  # a paper success
+        _push_example(1, 0.3, False),
+        _push_example(2, 0.1, False),
+        _push_example(3, 0.2, False),
+        _push_example(0, 0.0, False),  # no gain: never a P1 example
+        _push_example(1, -0.5, False),  # unsafe
+        _push_example(4, 0.9, False),  # validation: keeps the paper's rule
+    ]
+    rule = top_up_successes(examples, 3)
+    marked = [bool(e.successes[0]) for e in examples]
+    assert marked == [True, True, False, True, False, False, False]
+    assert "(1 training pushes), topped up to 3" in rule and "reward >= 0.2000" in rule
+    # Asked for more than the positive rewards give: every one of them, and no more.
+    assert "topped up to 4" in top_up_successes(examples, 10)
+    assert [bool(e.successes[0]) for e in examples] == [True] * 4 + [False] * 3
+    assert "none with a positive reward" in top_up_successes(examples, 10)
+    # Enough successes already: the paper's rule alone, nothing changed.
+    enough = [_push_example(0, 0.5, True), _push_example(1, 0.3, False)]
+    assert top_up_successes(enough, 1) == "safe and c2_hat rise > 0.4"
+    assert not enough[1].successes[0]
+    with pytest.raises(ValueError, match="min_proposal_pushes must be >= 1"):
+        RelayConfig(min_proposal_pushes=0)
+
+
+def test_train_pregrasp_cli_refuses_a_proposal_floor_below_one(datasets, grasp_run, tmp_path):
+    from typer.testing import CliRunner
+
+    from preafford.cli import app
+
+    out, _ = grasp_run
+    args = ["train", "pregrasp", "--data", str(datasets / "pre"), "--grasp-model"]
+    args += [str(out / "module"), "--out", str(tmp_path / "pre"), "--min-proposal-pushes", "0"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert "min_proposal_pushes must be >= 1" in result.output
+    assert not (tmp_path / "pre").exists()  # refused before anything is written
+
+
 def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
     out, _ = grasp_run
     summary = train_pregrasp(
@@ -240,10 +299,10 @@ def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):
             assert r["penalty"] == 0.0 and r["reward"] == RelayConfig().unsafe_reward < 0
         assert r["success"] == (r["penalty"] > 0 and r["c2_after"] - r["c2_before"] > 0.4)
     assert "critic_l1" in summary["metrics"]
-    # P1 always has examples: the paper's successes, or the best-rewarded safe pushes.
+    # P1 always has examples: the paper's successes topped up with the best-rewarded safe
+    # pushes (12 trials hold fewer than the 256 it asks for).
     assert summary["push_success_share"] > 0
-    rule = summary["push_success_rule"]
-    assert rule.startswith("safe") == any(r["success"] for r in labels)
+    assert "topped up" in summary["push_success_rule"]
     assert (tmp_path / "pre" / "module" / "weights.safetensors").exists()
     # Resuming with another grasp module would mix its judgement with the stored labels.
     other = tmp_path / "other"

@@ -38,6 +38,7 @@ optimiser state; rerunning the same command resumes from the last one.
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
 import math
@@ -85,8 +86,6 @@ VERIFY_SAVE_EVERY = 64
 VERIFY_SEED = 7_000_000
 #: A push is successful when the graspability rises by more than this.
 PUSH_SUCCESS_RISE = 0.4
-#: When no push passes that bar, P1 trains on this share of best-rewarded pushes.
-FALLBACK_PUSH_SHARE = 0.1
 #: A successful validation action is covered when one of 20 proposals lies within this
 #: geometric loss of it: 0.05 m for a push ((0.05 / 0.2)^2 in normalised units), 20
 #: degrees for a grasp (chordal 4 (1 - cos 20 deg)) or a pivot's direction (2 (1 - cos)).
@@ -147,10 +146,26 @@ class RelayConfig:
     #: CollectConfig.grasp_max_slip): the default is the rule the shipped model was
     #: trained with (config.LABEL_MAX_SLIP); None: the paper's lift and turn alone.
     verify_max_slip: float | None = LABEL_MAX_SLIP
+    #: P1 (and C1's balanced batches) learn from at least this many pushes of the training
+    #: shapes: when fewer pass the paper's bar (and the verification), the best-rewarded
+    #: safe pushes with a positive reward top the set up (see top_up_successes; the
+    #: validation shapes keep the paper's successes, so their metrics compare across runs).
+    #: Not in the paper, whose P1 learns from successes alone: a from-nothing default run
+    #: (2026-12-22) kept 110 verified successes of 16,000 pushes, its P1 covered 0.071 of
+    #: the held-out successful pushes (the shipped model's, from 270: 0.415) and its policy
+    #: grasped 22.0 / 20.8 % (shipped 62.0 / 58.3). A count, not a share: what a cVAE
+    #: needs does not grow with the dataset. Replaces the earlier zero-success fallback
+    #: (the best-rewarded 10 %).
+    min_proposal_pushes: int = 256
 
     def __post_init__(self) -> None:
         if self.top_points < 1 or self.proposals < 1:
             raise ValueError("RelayConfig.top_points and proposals must be >= 1")
+        if self.min_proposal_pushes < 1:
+            raise ValueError(
+                f"RelayConfig.min_proposal_pushes must be >= 1 (P1 learns from those pushes), "
+                f"got {self.min_proposal_pushes}"
+            )
         check_max_slip(self.verify_max_slip, "RelayConfig.verify_max_slip")
         if self.verified_gain_only and not self.verify_successes:
             raise ValueError(
@@ -414,6 +429,10 @@ class _Run:
         torch.manual_seed(cfg.seed)
         self.module = Module(cfg.module).to(self.device)
         self.state = {"stage": "critic", "step": 0, "history": []}
+        #: The batch and sampling generators (bind_generators); saved with each checkpoint
+        #: so that a resumed run draws what the uninterrupted one would have.
+        self.generators: tuple[np.random.Generator, torch.Generator] | None = None
+        self.saved_generators: dict | None = None
         if cfg.init and not (self.out / "train_state.json").exists():
             start = load_module(cfg.init, action=cfg.module.action, device=self.device)
             if start.config != cfg.module:
@@ -454,8 +473,24 @@ class _Run:
         loaded = load_module(self.ckpt, action=self.cfg.module.action, device=self.device)
         self.module.load_state_dict(loaded.state_dict())
         self.state = state["state"]
+        self.saved_generators = state.get("generators")
         opt = self.out / "optimizer.pt"
         self.opt_state = torch.load(opt, weights_only=True) if opt.exists() else None
+
+    def bind_generators(self) -> tuple[np.random.Generator, torch.Generator]:
+        """The run's numpy (batches, affordance points) and torch (proposal noise)
+        generators: seeded from the config, or where the checkpoint left them. A
+        checkpoint written before they were saved resumes them seeded by its step."""
+        step = self.state["step"]
+        gen = np.random.default_rng([self.cfg.seed, step, 7])
+        tgen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + step)
+        saved = self.saved_generators
+        if saved is not None:
+            gen.bit_generator.state = saved["numpy"]
+            raw = base64.b64decode(saved["torch"])
+            tgen.set_state(torch.frombuffer(bytearray(raw), dtype=torch.uint8))
+        self.generators = (gen, tgen)
+        return gen, tgen
 
     def save(self, optimizer: torch.optim.Optimizer | None) -> None:
         save_module(
@@ -469,6 +504,13 @@ class _Run:
             "labels_sha256": self.meta.get("labels_sha256"),
             "state": self.state,
         }
+        if self.generators is not None:
+            gen, tgen = self.generators
+            raw = tgen.get_state().cpu().numpy().tobytes()
+            record["generators"] = {
+                "numpy": gen.bit_generator.state,
+                "torch": base64.b64encode(raw).decode("ascii"),
+            }
         tmp = self.out / "train_state.json.tmp"
         tmp.write_text(json.dumps(record, indent=1))
         tmp.replace(self.out / "train_state.json")
@@ -590,8 +632,7 @@ def train_module(
         return run.state.get("final", {})
     data = ExampleSet(train_ex, cfg.module.backbone, progress)
     val = ExampleSet(val_ex, cfg.module.backbone, progress) if val_ex and validate else None
-    gen = np.random.default_rng([cfg.seed, run.state["step"], 7])
-    tgen = torch.Generator(device=dev).manual_seed(cfg.seed + run.state["step"])
+    gen, tgen = run.bind_generators()
     success = np.concatenate([e.successes for e in train_ex])
     pos_weight = None
     if space_name == "grasp" and 0 < success.mean() < 1:
@@ -1076,6 +1117,33 @@ def train_grasp(dirs: list[Path], out: Path, cfg: TrainConfig, progress: bool = 
     return _finish(out, cfg, metrics, meta, t0)
 
 
+def top_up_successes(examples: list[Example], minimum: int) -> str:
+    """Mark the best-rewarded safe pushes (reward > 0, so neither unsafe nor refuted by
+    the verification) of the training shapes as successes until those shapes hold
+    ``minimum`` (RelayConfig.min_proposal_pushes), in place; ties go to the earlier
+    trial. Returns the rule the successes followed, for the run's metrics."""
+    train = [e for e in examples if not is_validation(e.shape_key[1])]
+    have = sum(int(e.successes.sum()) for e in train)
+    rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
+    if have >= minimum:
+        return rule
+    candidates = [
+        (-float(label), j, k)
+        for j, e in enumerate(train)
+        for k, (label, ok) in enumerate(zip(e.labels, e.successes, strict=True))
+        if not ok and label > 0
+    ]
+    chosen = sorted(candidates)[: minimum - have]
+    for _, j, k in chosen:
+        train[j].successes[k] = True
+    if not chosen:
+        return f"{rule} ({have} training pushes; none with a positive reward to add)"
+    return (
+        f"{rule} ({have} training pushes), topped up to {have + len(chosen)} with the "
+        f"best-rewarded safe pushes (reward >= {-chosen[-1][0]:.4f})"
+    )
+
+
 def train_pregrasp(
     dirs: list[Path],
     grasp_model: Path,
@@ -1144,21 +1212,13 @@ def train_pregrasp(
     if relay.verify_successes:
         verify_successes(dirs, grasp_model, labels, relay, workers, progress, write)
     examples = load_pregrasp_examples(dirs, labels, relay)
-    rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
-    if not any(e.successes.any() for e in examples):
-        # No push passed the paper's bar (a weak grasp module): P1 then learns from the
-        # best-rewarded safe pushes instead of staying untrained.
-        rewards = np.concatenate([e.labels for e in examples])
-        cut = max(float(np.quantile(rewards, 1 - FALLBACK_PUSH_SHARE)), 1e-6)
-        for e in examples:
-            e.successes = e.labels >= cut
-        rule = f"fallback: reward >= {cut:.4f} (top {FALLBACK_PUSH_SHARE:.0%})"
+    push_rule = top_up_successes(examples, relay.min_proposal_pushes)
     meta = {
         "data": [str(d) for d in dirs],
         "trials": len(examples),
         "grasp_model": str(grasp_model),
         "push_success_share": float(np.mean([e.successes.any() for e in examples])),
-        "push_success_rule": rule,
+        "push_success_rule": push_rule,
         "relay": asdict(relay),
         # What C1 and P1 learn from: a resumed run must have been trained on the same.
         "labels_sha256": hashlib.sha256(
@@ -1186,6 +1246,7 @@ __all__ = [
     "graspability",
     "push_penalty",
     "relay_labels",
+    "top_up_successes",
     "train_grasp",
     "train_pregrasp",
 ]
