@@ -267,6 +267,41 @@ def test_top_up_successes_adds_best_rewarded_safe_training_pushes_only():
         RelayConfig(min_proposal_pushes=0)
 
 
+def test_verify_top_up_checks_the_pushes_it_would_add_best_first(monkeypatch):
+    import preafford.learning.train as train
+
+    still = {"safe": True, "observed_after": True, "gripper_object_displacement": 0.0}
+    still["yaw_change"] = 0.0
+    # (index, shape, c2 rise, paper success, what the simulator says); shape 4 is held out.
+    trials = [(0, 0, 0.5, True, True), (1, 1, 0.3, False, False), (2, 2, 0.25, False, True)]
+    trials += [(3, 3, 0.2, False, True), (4, 0, 0.1, False, True), (5, 4, 0.9, False, True)]
+    meta = [{**still, "index": i, "shape": shape} for i, shape, *_ in trials]
+    labels = [
+        {"index": i, "c2_before": 0.05, "c2_after": 0.05 + rise, "success": ok}
+        for i, _, rise, ok, _ in trials
+    ]
+    labels[0]["verified"] = True
+    truth = {i: sim for i, *_, sim in trials}
+    calls = []
+
+    def fake_verify(dirs, model, rows_of, cfg, workers, progress, on_rows, rows):
+        calls.append([r["index"] for r in rows])
+        for r in rows:
+            r["verified"] = truth[r["index"]]
+        return rows_of
+
+    monkeypatch.setattr(train, "TrialStore", lambda dirs: type("S", (), {"meta": meta})())
+    monkeypatch.setattr(train, "verify_successes", fake_verify)
+    cfg = RelayConfig(verify_successes=True, min_proposal_pushes=3)
+    train.verify_top_up([], "model", labels, cfg, progress=False)
+    # Two more were needed: pushes 1 and 2 first. 1 is refuted, and with half passing so
+    # far the one still missing takes two more checks: 3 and 4.
+    assert calls == [[1, 2], [3, 4]]
+    assert [r.get("verified") for r in labels] == [True, False, True, True, True, None]
+    # The refuted push now counts as a loss (its c2_after as 0), never a P1 example.
+    assert train.label_outcome(meta[1], labels[1], cfg) == (pytest.approx(-0.05), False)
+
+
 def test_train_pregrasp_cli_refuses_a_proposal_floor_below_one(datasets, grasp_run, tmp_path):
     from typer.testing import CliRunner
 

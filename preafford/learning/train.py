@@ -86,6 +86,8 @@ VERIFY_SAVE_EVERY = 64
 VERIFY_SEED = 7_000_000
 #: A push is successful when the graspability rises by more than this.
 PUSH_SUCCESS_RISE = 0.4
+#: verify_top_up sizes its rounds by the pass rate so far, taken as at least this.
+MIN_TOP_UP_PASS_RATE = 0.02
 #: A successful validation action is covered when one of 20 proposals lies within this
 #: geometric loss of it: 0.05 m for a push ((0.05 / 0.2)^2 in normalised units), 20
 #: degrees for a grasp (chordal 4 (1 - cos 20 deg)) or a pivot's direction (2 (1 - cos)).
@@ -155,7 +157,8 @@ class RelayConfig:
     #: the held-out successful pushes (the shipped model's, from 270: 0.415) and its policy
     #: grasped 22.0 / 20.8 % (shipped 62.0 / 58.3). A count, not a share: what a cVAE
     #: needs does not grow with the dataset. Replaces the earlier zero-success fallback
-    #: (the best-rewarded 10 %).
+    #: (the best-rewarded 10 %). With verify_successes the top-up is verified too, best
+    #: reward first, until the pushes it adds all passed (verify_top_up).
     min_proposal_pushes: int = 256
 
     def __post_init__(self) -> None:
@@ -1040,17 +1043,20 @@ def verify_successes(
     workers: int = 0,
     progress: bool = True,
     on_rows: Callable[[list[dict]], None] | None = None,
+    rows: list[dict] | None = None,
 ) -> list[dict]:
     """Set ``verified`` on every successful row that lacks it (see
-    RelayConfig.verify_successes); ``on_rows(labels)`` is called now and then so that an
-    interrupted verification resumes. Returns ``labels`` (updated in place)."""
+    RelayConfig.verify_successes), or on ``rows`` of ``labels``; ``on_rows(labels)`` is
+    called now and then so that an interrupted verification resumes. Returns ``labels``
+    (updated in place)."""
     import os
 
     from preafford.learning.collect import Trial, _local_results
 
     store = TrialStore(dirs)
     position = {m["index"]: i for i, m in enumerate(store.meta)}
-    todo = [r for r in labels if r["success"] and "verified" not in r]
+    pool = labels if rows is None else rows
+    todo = [r for r in pool if (rows is not None or r["success"]) and "verified" not in r]
     if not todo:
         return labels
     by_index = {r["index"]: r for r in todo}
@@ -1073,6 +1079,45 @@ def verify_successes(
     if on_rows is not None:
         on_rows(labels)
     return labels
+
+
+def verify_top_up(
+    dirs: list[Path],
+    grasp_model: Path,
+    labels: list[dict],
+    cfg: RelayConfig,
+    workers: int = 0,
+    progress: bool = True,
+    on_rows: Callable[[list[dict]], None] | None = None,
+) -> list[dict]:
+    """Verify, best reward first, the safe pushes of the training shapes that
+    top_up_successes would add (RelayConfig.min_proposal_pushes), until the ones it would
+    add all passed: a refuted push's c2_after counts as 0, so it drops out and the next
+    is checked. P1's top-up is then confirmed in the simulator, as its successes are.
+    Each round checks as many as the pass rate so far says the missing ones need (on the
+    default data of 2026-12-22 about 1 in 18 passed; one push at a time would take ~60
+    rounds), so a few beyond them may be checked too. Returns ``labels`` (updated in
+    place)."""
+    meta = TrialStore(dirs).meta
+    by_index = {r["index"]: r for r in labels}
+    train = [(m, by_index[m["index"]]) for m in meta if not is_validation(int(m["shape"]))]
+    checked = passed = 0
+    while True:
+        outcomes = [(label_outcome(m, row, cfg), row) for m, row in train]
+        need = cfg.min_proposal_pushes - sum(ok for (_, ok), _ in outcomes)
+        ranked = sorted(
+            ((-reward, n) for n, ((reward, ok), _) in enumerate(outcomes) if not ok and reward > 0)
+        )
+        candidates = [outcomes[n][1] for _, n in ranked]
+        missing = sum("verified" not in r for r in candidates[: max(need, 0)])
+        if not missing:
+            return labels
+        unchecked = [r for r in candidates if "verified" not in r]
+        rate = max(passed / checked if checked else 1.0, MIN_TOP_UP_PASS_RATE)
+        todo = unchecked[: math.ceil(missing / rate)]
+        verify_successes(dirs, grasp_model, labels, cfg, workers, progress, on_rows, rows=todo)
+        checked += len(todo)
+        passed += sum(bool(r["verified"]) for r in todo)
 
 
 def load_pregrasp_examples(
@@ -1211,6 +1256,7 @@ def train_pregrasp(
         write(labels)
     if relay.verify_successes:
         verify_successes(dirs, grasp_model, labels, relay, workers, progress, write)
+        verify_top_up(dirs, grasp_model, labels, relay, workers, progress, write)
     examples = load_pregrasp_examples(dirs, labels, relay)
     push_rule = top_up_successes(examples, relay.min_proposal_pushes)
     meta = {
@@ -1247,6 +1293,7 @@ __all__ = [
     "push_penalty",
     "relay_labels",
     "top_up_successes",
+    "verify_top_up",
     "train_grasp",
     "train_pregrasp",
 ]
