@@ -155,7 +155,9 @@ class RelayConfig:
     #: Not in the paper, whose P1 learns from successes alone: a from-nothing default run
     #: (2026-12-22) kept 110 verified successes of 16,000 pushes, its P1 covered 0.071 of
     #: the held-out successful pushes (the shipped model's, from 270: 0.415) and its policy
-    #: grasped 22.0 / 20.8 % (shipped 62.0 / 58.3). A count, not a share: what a cVAE
+    #: grasped 22.0 / 20.8 % (shipped 62.0 / 58.3); re-trained with this floor (82
+    #: training successes, 174 verified pushes added) P1 covered 0.429 and the policy
+    #: grasped 48.7 / 34.2 % (README, Pipeline presets). A count, not a share: what a cVAE
     #: needs does not grow with the dataset. Replaces the earlier zero-success fallback
     #: (the best-rewarded 10 %). With verify_successes the top-up is verified too, best
     #: reward first, until the pushes it adds all passed (verify_top_up).
@@ -1094,10 +1096,10 @@ def verify_top_up(
     top_up_successes would add (RelayConfig.min_proposal_pushes), until the ones it would
     add all passed: a refuted push's c2_after counts as 0, so it drops out and the next
     is checked. P1's top-up is then confirmed in the simulator, as its successes are.
-    Each round checks as many as the pass rate so far says the missing ones need (on the
-    default data of 2026-12-22 about 1 in 18 passed; one push at a time would take ~60
-    rounds), so a few beyond them may be checked too. Returns ``labels`` (updated in
-    place)."""
+    Each round checks as many as the pass rate so far says the missing ones need, so a
+    few beyond them may be checked too: on a from-nothing default run's data
+    (2026-12-22) 174 of 3,620 passed, in 9 rounds; checking only the missing ones took
+    224. Returns ``labels`` (updated in place)."""
     meta = TrialStore(dirs).meta
     by_index = {r["index"]: r for r in labels}
     train = [(m, by_index[m["index"]]) for m in meta if not is_validation(int(m["shape"]))]
