@@ -1057,8 +1057,8 @@ def verify_successes(
 
     store = TrialStore(dirs)
     position = {m["index"]: i for i, m in enumerate(store.meta)}
-    pool = labels if rows is None else rows
-    todo = [r for r in pool if (rows is not None or r["success"]) and "verified" not in r]
+    pool = [r for r in labels if r["success"]] if rows is None else rows
+    todo = [r for r in pool if "verified" not in r]
     if not todo:
         return labels
     by_index = {r["index"]: r for r in todo}
@@ -1083,6 +1083,16 @@ def verify_successes(
     return labels
 
 
+def top_up_order(rewards, successes) -> np.ndarray:
+    """Positions of the pushes a top-up may add, best first: no success and a positive
+    reward (so neither unsafe nor refuted), ranked by the reward as training stores it
+    (Example.labels, float32); ties go to the earlier push. verify_top_up and
+    top_up_successes both rank by it, so the pushes verified are the pushes added."""
+    r = np.asarray(rewards, np.float32)
+    idx = np.flatnonzero(~np.asarray(successes, bool) & (r > 0))
+    return idx[np.argsort(-r[idx], kind="stable")]
+
+
 def verify_top_up(
     dirs: list[Path],
     grasp_model: Path,
@@ -1104,13 +1114,10 @@ def verify_top_up(
     by_index = {r["index"]: r for r in labels}
     train = [(m, by_index[m["index"]]) for m in meta if not is_validation(int(m["shape"]))]
     checked = passed = 0
-    while True:
-        outcomes = [(label_outcome(m, row, cfg), row) for m, row in train]
-        need = cfg.min_proposal_pushes - sum(ok for (_, ok), _ in outcomes)
-        ranked = sorted(
-            ((-reward, n) for n, ((reward, ok), _) in enumerate(outcomes) if not ok and reward > 0)
-        )
-        candidates = [outcomes[n][1] for _, n in ranked]
+    while train:
+        rewards, oks = zip(*(label_outcome(m, row, cfg) for m, row in train), strict=True)
+        need = cfg.min_proposal_pushes - sum(oks)
+        candidates = [train[n][1] for n in top_up_order(rewards, oks)]
         missing = sum("verified" not in r for r in candidates[: max(need, 0)])
         if not missing:
             return labels
@@ -1120,6 +1127,7 @@ def verify_top_up(
         verify_successes(dirs, grasp_model, labels, cfg, workers, progress, on_rows, rows=todo)
         checked += len(todo)
         passed += sum(bool(r["verified"]) for r in todo)
+    return labels
 
 
 def load_pregrasp_examples(
@@ -1174,20 +1182,19 @@ def top_up_successes(examples: list[Example], minimum: int) -> str:
     rule = f"safe and c2_hat rise > {PUSH_SUCCESS_RISE}"
     if have >= minimum:
         return rule
-    candidates = [
-        (-float(label), j, k)
-        for j, e in enumerate(train)
-        for k, (label, ok) in enumerate(zip(e.labels, e.successes, strict=True))
-        if not ok and label > 0
-    ]
-    chosen = sorted(candidates)[: minimum - have]
-    for _, j, k in chosen:
+    slots = [(j, k) for j, e in enumerate(train) for k in range(len(e.labels))]
+    labels = np.concatenate([e.labels for e in train]) if train else np.zeros(0, np.float32)
+    oks = np.concatenate([e.successes for e in train]) if train else np.zeros(0, bool)
+    chosen = top_up_order(labels, oks)
+    chosen = chosen[: minimum - have]
+    for n in chosen:
+        j, k = slots[n]
         train[j].successes[k] = True
-    if not chosen:
+    if not len(chosen):
         return f"{rule} ({have} training pushes; none with a positive reward to add)"
     return (
         f"{rule} ({have} training pushes), topped up to {have + len(chosen)} with the "
-        f"best-rewarded safe pushes (reward >= {-chosen[-1][0]:.4f})"
+        f"best-rewarded safe pushes (reward >= {labels[chosen[-1]]:.4f})"
     )
 
 
@@ -1294,6 +1301,7 @@ __all__ = [
     "graspability",
     "push_penalty",
     "relay_labels",
+    "top_up_order",
     "top_up_successes",
     "verify_top_up",
     "train_grasp",
