@@ -224,6 +224,39 @@ def test_module_config_validation() -> None:
     assert ModuleConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
+def test_a_symmetric_grasp_critic_scores_a_grasp_and_its_half_turn_alike() -> None:
+    """A two-finger grasp and its half turn about the approach axis are one grasp: with
+    ``symmetric_critic`` C scores both alike; without it (the official critic) it need not."""
+    torch.manual_seed(0)
+    euler = (torch.rand(5, 3) - 0.5) * 3.0
+    half = Rotation.from_euler("xyz", euler.numpy()) * Rotation.from_euler("z", math.pi)
+    turned = torch.from_numpy(half.as_euler("xyz")).float()
+    feat, point = torch.randn(5, TINY.out_channels), torch.randn(5, 3)
+    scores = {}
+    for symmetric in (False, True):
+        torch.manual_seed(1)
+        module = Module(ModuleConfig(backbone=TINY, symmetric_critic=symmetric)).eval()
+        space = module.action_space
+        a, b = space.encode(euler)[:, None], space.encode(turned)[:, None]
+        scores[symmetric] = (module.critic(feat, point, a), module.critic(feat, point, b))
+    torch.testing.assert_close(*scores[True], atol=1e-6, rtol=0)
+    assert (scores[False][0] - scores[False][1]).abs().max() > 1e-3
+    # Checkpoints from before the field load as the official critic.
+    legacy = {k: v for k, v in ModuleConfig(symmetric_critic=True).to_dict().items()}
+    del legacy["symmetric_critic"]
+    assert ModuleConfig.from_dict(legacy).symmetric_critic is False
+
+
+def test_the_symmetric_critic_leaves_a_push_critic_as_it_is() -> None:
+    torch.manual_seed(2)
+    plain = Module(ModuleConfig(action="push", backbone=TINY)).eval()
+    sym = Module(ModuleConfig(action="push", backbone=TINY, symmetric_critic=True)).eval()
+    sym.load_state_dict(plain.state_dict())
+    feat, point = torch.randn(4, TINY.out_channels), torch.randn(4, 3)
+    act = torch.randn(4, 3, plain.action_space.dim)
+    torch.testing.assert_close(sym.critic(feat, point, act), plain.critic(feat, point, act))
+
+
 # ---- checkpoints -----------------------------------------------------------------------
 
 

@@ -197,6 +197,13 @@ def test_cpu_presets_change_the_relay_and_the_papers_keeps_eq_8():
     assert paper.label_max_slip is None and paper.relay.verify_max_slip is None
 
 
+def test_every_presets_grasp_critic_scores_a_grasp_and_its_half_turn_alike():
+    # A preset trained without it (2026-12-24) gave a grasp module whose c2_hat ranked
+    # held-out hard states at chance (README, Pipeline presets).
+    for name, p in PRESETS.items():
+        assert p.grasp_train.module.symmetric_critic, name
+
+
 def _run(cfg: PipelineConfig, tmp_path):
     from preafford.learning.pipeline import run_pipeline
 

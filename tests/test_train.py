@@ -1391,3 +1391,39 @@ def test_a_grasp_decision_is_checked_from_fresh_views_and_rejected_below_verify_
     assert direct.verification == [] and not direct.rejected
     _, plain = base.with_config(verify_views=0).observe_and_plan(scene, obj, state, 9)
     assert plain.verification == [] and plain.verdict == "grasp"
+
+
+def test_graspability_auc_ranks_hard_states_by_whether_a_recorded_grasp_lifted(
+    grasp_run, monkeypatch
+):
+    """graspability_auc_hard is the AUC of c2_hat over held-out hard-object states, the
+    label whether any of the state's grasps lifted the object; easy states stay out."""
+    import preafford.learning.train as train
+    from preafford.learning.checkpoint import load_module
+
+    rng = np.random.default_rng(0)
+
+    def ex(hard: bool, lifted: bool) -> Example:
+        xyz = rng.uniform(0, 0.3, (256, 3)).astype(np.float32)
+        normals = np.tile(np.float32([0, 0, 1]), (256, 1))
+        return Example(
+            xyz, normals, np.arange(256) < 128, [0, 1], [[0.1, 0.2, 0.3]] * 2,
+            [float(lifted), 0.0], [lifted, False], ("tablet", 4), hard,
+        )  # fmt: skip
+
+    states = [(h, ok) for h in (True, False) for ok in (True, False)] * 5
+    val_ex = [ex(h, ok) for h, ok in states]
+    # c2_hat that ranks the hard states perfectly and the easy ones backwards.
+    scores = iter(np.float32([ok if h else not ok for h, ok in states]))
+
+    def fake_c2(module, xyz, *args):
+        return torch.tensor([next(scores) for _ in range(len(xyz))])
+
+    monkeypatch.setattr(train, "graspability", fake_c2)
+    module = load_module(grasp_run[0] / "module", action="grasp")
+    val = train.ExampleSet(val_ex, module.config.backbone, progress=False)
+    metrics = train.validate_module(module, val, val_ex, torch.device("cpu"))
+    assert metrics["graspability_auc_hard"] == 1.0
+    scores = iter(np.float32([not ok for h, ok in states]))
+    metrics = train.validate_module(module, val, val_ex, torch.device("cpu"))
+    assert metrics["graspability_auc_hard"] == 0.0

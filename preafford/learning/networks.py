@@ -297,7 +297,7 @@ def action_space(name: str) -> ActionSpace:
 
 #: ModuleConfig fields newer than the first checkpoints; a checkpoint without them gets
 #: the default (which reproduces the old architecture).
-ADDED_FIELDS = ("critic_layers", "frame")
+ADDED_FIELDS = ("critic_layers", "frame", "symmetric_critic")
 #: Network frames: "world" (object-centred, world-aligned) or "canonical" (also turned
 #: about the vertical so the object's principal horizontal axis is x).
 FRAMES = ("world", "canonical")
@@ -334,6 +334,16 @@ class ModuleConfig:
     kl_weight: float = 0.03
     #: n_i: proposals sampled per point for an affordance label (official code: 20).
     affordance_proposals: int = 20
+    #: Score an action as the mean of C's raw outputs over its equivalent network tensors
+    #: (ActionSpace.symmetric_targets: a grasp and its half turn about the approach axis),
+    #: so that C gives one physical grasp one score, as the proposal loss already treats
+    #: it. Without it C learns a grasp in the one encoding its data holds, while P, whose
+    #: geometric loss takes the nearer of the two, may settle on the other: a from-nothing
+    #: default run's P2 did, on held-out hard objects C scored the recorded successes 0.61
+    #: and P2's proposals next to them 0.01 (0.48 half-turned), so c2_hat could not tell
+    #: graspable states (README, Pipeline presets). No effect on a space without symmetry
+    #: (push, pivot). False: the official architecture (and checkpoints without the field).
+    symmetric_critic: bool = False
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -611,6 +621,16 @@ class Module(nn.Module):
         _check_last("feat_at_point", feat_at_point, 2, self.feature_dim)
         _check_last("point", point, 2, 3)
         _check_last("action", action, 3, self.action_space.dim)
+        batch, m = action.shape[:2]
+        if self.config.symmetric_critic:
+            targets = self.action_space.symmetric_targets(action)  # (B, M, S, D)
+            if targets.shape[-2] > 1:
+                s = targets.shape[-2]
+                raw = self._critic_rows(feat_at_point, point, targets.reshape(batch, m * s, -1))
+                return raw.view(batch, m, s).mean(-1)
+        return self._critic_rows(feat_at_point, point, action)
+
+    def _critic_rows(self, feat_at_point: Tensor, point: Tensor, action: Tensor) -> Tensor:
         batch, m = action.shape[:2]
         feat = feat_at_point.unsqueeze(1).expand(batch, m, -1)
         pts = point.unsqueeze(1).expand(batch, m, -1)

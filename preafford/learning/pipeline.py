@@ -221,6 +221,7 @@ def train_config(
             critic_layers=critic_layers,
             hidden=hidden,
             frame=frame,
+            symmetric_critic=True,
         ),
         critic_steps=critic,
         affordance_steps=affordance,

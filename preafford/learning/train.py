@@ -183,6 +183,9 @@ class RelayConfig:
             )
 
 
+#: The c2_hat rule of the grasp module's validation (graspability_auc_hard): the relay's
+#: defaults, n2 = 10 points x m2 = 10 proposals.
+VALIDATION_C2 = RelayConfig()
 #: The RelayConfig fields that change a relay label (its c2_hat, or the verification's
 #: grasp rule; a labels file made with others is not resumed), and their value in files
 #: written before they were stored.
@@ -791,8 +794,10 @@ def validate_module(
     """Critic accuracy / AUC (grasp) or L1 (push), proposal coverage, affordance L1."""
     module.eval()
     space = module.action_space
-    scores, labels, cover, aff, hard, good = [], [], [], [], [], []
+    scores, labels, cover, aff, hard, good, c2_hat = [], [], [], [], [], [], []
     gen = torch.Generator(device=dev).manual_seed(0)
+    # Its own noise, so that the other metrics draw as they did before c2_hat was added.
+    c2_gen = torch.Generator(device=dev).manual_seed(1)
     for start in range(0, len(val), 16):
         idx = np.arange(start, min(len(val), start + 16))
         angle = val.turn[idx] if module.config.frame == "canonical" else None
@@ -801,6 +806,9 @@ def validate_module(
         if angle is not None:
             act = _turn_rows(space.name, act, angle)
         f = module.features(xyz, feats, h)
+        if space.critic_output == "probability":
+            c2 = graspability(module, xyz, feats, h, obj, VALIDATION_C2, c2_gen, f)
+            c2_hat.append(c2.cpu().numpy())
         rows = torch.arange(len(idx), device=dev)
         f_c, p_c = f[rows[:, None], contact][valid], xyz[rows[:, None], contact][valid]
         act, ok = act[valid], ok[valid]
@@ -830,6 +838,15 @@ def validate_module(
         hb = np.concatenate(hard)
         out["critic_auc_hard"] = _auc(s[hb], yb[hb])
         out["val_success_share"] = float(yb.mean())
+        # Per state, not per grasp: whether c2_hat (eq. 3, the relay's and the necessity
+        # check's score, through A2 and P2) ranks the hard-object states where a recorded
+        # grasp lifted the object above those where none did. A critic can rank recorded
+        # grasps well (critic_auc_hard 0.94) while c2_hat ranks states at chance (0.48):
+        # then the relay starves (README, Pipeline presets).
+        state_ok = np.array([e.successes.any() for e in val_ex])
+        state_hard = np.array([e.hard for e in val_ex])
+        c2 = np.concatenate(c2_hat)
+        out["graspability_auc_hard"] = _auc(c2[state_hard], state_ok[state_hard])
     else:
         out["critic_l1"] = float(np.abs(s - y).mean())
         # Whether C1 ranks pushes as the relay did: the successful ones above the rest,
