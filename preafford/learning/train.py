@@ -791,7 +791,8 @@ def validate_module(
     affordance: bool = False,
     coverage_proposals: int = 20,
 ) -> dict:
-    """Critic accuracy / AUC (grasp) or L1 (push), proposal coverage, affordance L1."""
+    """Critic accuracy / AUC and c2_hat's state-level AUC on hard objects (grasp) or
+    L1 and ranking (push), proposal coverage, affordance L1."""
     module.eval()
     space = module.action_space
     scores, labels, cover, aff, hard, good, c2_hat = [], [], [], [], [], [], []
