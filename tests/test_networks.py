@@ -242,7 +242,7 @@ def test_a_symmetric_grasp_critic_scores_a_grasp_and_its_half_turn_alike() -> No
     torch.testing.assert_close(*scores[True], atol=1e-6, rtol=0)
     assert (scores[False][0] - scores[False][1]).abs().max() > 1e-3
     # Checkpoints from before the field load as the official critic.
-    legacy = {k: v for k, v in ModuleConfig(symmetric_critic=True).to_dict().items()}
+    legacy = ModuleConfig(symmetric_critic=True).to_dict()
     del legacy["symmetric_critic"]
     assert ModuleConfig.from_dict(legacy).symmetric_critic is False
 

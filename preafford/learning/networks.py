@@ -621,13 +621,11 @@ class Module(nn.Module):
         _check_last("feat_at_point", feat_at_point, 2, self.feature_dim)
         _check_last("point", point, 2, 3)
         _check_last("action", action, 3, self.action_space.dim)
-        batch, m = action.shape[:2]
         if self.config.symmetric_critic:
-            targets = self.action_space.symmetric_targets(action)  # (B, M, S, D)
-            if targets.shape[-2] > 1:
-                s = targets.shape[-2]
-                raw = self._critic_rows(feat_at_point, point, targets.reshape(batch, m * s, -1))
-                return raw.view(batch, m, s).mean(-1)
+            # (B, M, S, D); S = 1 for a space without symmetry, whose scores stay as they are.
+            targets = self.action_space.symmetric_targets(action)
+            raw = self._critic_rows(feat_at_point, point, targets.flatten(1, 2))
+            return raw.view(*targets.shape[:3]).mean(-1)
         return self._critic_rows(feat_at_point, point, action)
 
     def _critic_rows(self, feat_at_point: Tensor, point: Tensor, action: Tensor) -> Tensor:
