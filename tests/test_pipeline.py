@@ -177,6 +177,22 @@ def test_the_default_preset_writes_the_shipped_policys_settings_and_the_paper_it
     assert PolicyConfig().theta_g == 0.8 and PolicyConfig().views == 1
 
 
+def test_the_shipped_model_is_the_default_presets_output():
+    from preafford.policy import PreAffordPolicy
+
+    # The shipped weights come from `preafford pipeline --config default --seed S`: their
+    # networks are the preset's, and policy.json names the preset and the seed.
+    shipped = PreAffordPolicy.load()
+    assert shipped.meta["pipeline"] == "default"
+    seed = shipped.meta["seed"]
+    assert shipped.meta["command"] == f"preafford pipeline --config default --seed {seed}"
+    assert shipped.grasp_module.config == PRESETS["default"].grasp_train.module
+    assert shipped.pregrasp.config == PRESETS["default"].pregrasp_train.module
+    data = shipped.meta["data"]
+    assert data["grasp_trials"] == PRESETS["default"].grasp_trials
+    assert data["pregrasp_trials"] == PRESETS["default"].pregrasp_trials
+
+
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():
     assert PRESETS["small"].onpolicy_trials > 0 and PRESETS["default"].onpolicy_trials > 0
     assert PRESETS["paper"].onpolicy_trials == 0

@@ -985,12 +985,10 @@ def test_on_policy_pregrasp_trials_execute_the_policys_screened_pushes(monkeypat
     explore, chosen, obs = next(c for c in calls if c[1] is not None)
     best = policy_push(policy, obs, False, np.random.default_rng(0))
     ranked = policy.choose_pushes(obs, policy.affordance_maps(obs))
-    first_clear = next(
+    clear = [
         p for p in ranked if not push_hazard(obs.points, obs.is_object, p.contact, p.displacement)
-    )
-    assert best.action == first_clear.action and best.score == max(
-        p.score for p in ranked[: ranked.index(first_clear) + 1]
-    )
+    ]
+    assert best.action == clear[0].action and best.score == max(p.score for p in clear)
 
 
 def test_loop_state_grasp_trials_grasp_where_the_policys_closed_loop_stops(monkeypatch, tmp_path):
