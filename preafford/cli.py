@@ -274,6 +274,13 @@ def train_pregrasp_cmd(
     verified_gain_only: Annotated[
         bool, typer.Option(help="Only verified pushes keep a positive C1 target (needs --verify).")
     ] = False,
+    strand_check: Annotated[
+        bool,
+        typer.Option(
+            help="A push after which no probe push is clear (object stuck) gets the unsafe "
+            "reward, unless the verification's grasp lifted the object from there."
+        ),
+    ] = True,
     paper_success: Annotated[
         bool,
         typer.Option(
@@ -319,6 +326,7 @@ def train_pregrasp_cmd(
                 collision_check=collision_check,
                 verified_gain_only=verified_gain_only,
                 min_proposal_pushes=min_proposal_pushes,
+                strand_check=strand_check,
                 **({"verify_max_slip": None} if paper_success else {}),
             ),
             workers=workers,

@@ -1,7 +1,7 @@
 """The one-command pipeline at a tiny size: every stage, the on-policy fine-tune, resume."""
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import pytest
 from conftest import TINY_BACKBONE
@@ -47,8 +47,9 @@ def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
     )
     summary = _run(cfg, tmp_path)
     out = tmp_path / "run"
-    # The policy plans with the config's inference settings.
+    # The policy plans with the config's inference settings and names the relay's.
     assert PreAffordPolicy.load(out / "policy").config == cfg.policy
+    assert PreAffordPolicy.load(out / "policy").meta["relay"] == asdict(cfg.relay)
     on = TrialStore(out / "data" / "grasp_onpolicy")
     # New states (indices after the first dataset's), each with the module's proposals.
     assert sorted(m["index"] for m in on.meta) == [6, 7, 8]
@@ -191,6 +192,8 @@ def test_the_shipped_model_is_the_default_presets_output():
     data = shipped.meta["data"]
     assert data["grasp_trials"] == PRESETS["default"].grasp_trials
     assert data["pregrasp_trials"] == PRESETS["default"].pregrasp_trials
+    # ... and the relay that labelled its pushes is the preset's.
+    assert shipped.meta["relay"] == asdict(PRESETS["default"].relay)
 
 
 def test_presets_fine_tune_on_policy_except_the_papers_recipe():
@@ -202,10 +205,12 @@ def test_cpu_presets_change_the_relay_and_the_papers_keeps_eq_8():
     for name in ("small", "default"):
         p = PRESETS[name]
         assert p.relay.verify_successes and p.relay.unsafe_reward < 0, name
+        assert p.relay.strand_check, name
         assert p.pregrasp_train.value_loss == "mse", name
         assert p.grasp_train.value_loss == "l1", name  # unused by the BCE grasp critic
     paper = PRESETS["paper"]
     assert not paper.relay.verify_successes and paper.relay.unsafe_reward == 0.0
+    assert not paper.relay.strand_check
     assert paper.pregrasp_train.value_loss == "l1"
     # The CPU presets label grasps as the shipped model was trained; the paper's preset by
     # the paper's lift and turn.

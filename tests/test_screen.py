@@ -9,7 +9,7 @@ from test_sim import resting, slab, tilt_deg
 
 from preafford.geometry import make_scene
 from preafford.sim import Push, observe, push
-from preafford.sim.screen import HAZARDS, push_hazard
+from preafford.sim.screen import HAZARDS, probe_pushes, push_hazard, stranded
 
 
 def _rear_push(scene, obj, state, direction, length):
@@ -216,6 +216,25 @@ def test_push_that_drops_a_short_object_into_the_slot_is_caught(slot):
     assert push_hazard(*args, drop_check=False) == ""
     _, out = push(slot, obj, state, action)
     assert out.state_after.position[2] < state.position[2] - 0.05  # in the slot
+
+
+def test_an_object_sunk_in_the_slot_is_stranded_and_one_before_it_is_not(slot):
+    """Dropped into the slot (the push above), no probe push is clear from any view:
+    the state the relay's strand check (RelayConfig.strand_check) rewards as unsafe."""
+    obj = _box(0.13, 0.07, "short")
+    state, action = _across_the_lip(slot, obj, past=0.07)
+    before = observe(slot, obj, state, 0)
+    assert not stranded(before.points, before.is_object)
+    _, out = push(slot, obj, state, action)
+    for seed in range(3):
+        sunk = observe(slot, obj, out.state_after, seed)
+        assert stranded(sunk.points, sunk.is_object)
+    probes = probe_pushes(sunk.object_points.astype(np.float64))
+    assert len(probes) == 96  # 16 directions x 2 lengths x 3 contacts
+    turns = {round(math.atan2(d[1], d[0]) / (math.pi / 8)) % 16 for _, d in probes}
+    assert turns == set(range(16))
+    with pytest.raises(ValueError, match="object points"):
+        stranded(sunk.points, np.zeros(len(sunk.points), bool))
 
 
 def test_object_that_bridges_the_slot_is_not_called_a_drop(slot):

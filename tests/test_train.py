@@ -233,6 +233,53 @@ def test_verified_gain_only_keeps_positive_targets_for_verified_pushes_alone():
         RelayConfig(verified_gain_only=True)
 
 
+def test_a_push_that_strands_the_object_is_rewarded_as_unsafe_unless_a_grasp_lifted_it():
+    from preafford.learning.train import label_outcome
+
+    safe = {"safe": True, "observed_after": True, "gripper_object_displacement": 0.0}
+    safe["yaw_change"] = 0.0
+    cfg = RelayConfig(verify_successes=True, strand_check=True)
+    rise = {"c2_before": 0.0, "c2_after": 0.3, "success": False}
+    assert label_outcome(safe, rise, cfg) == (pytest.approx(0.3), False)
+    stuck = {**rise, "stranded": True}
+    assert label_outcome(safe, stuck, cfg) == (cfg.unsafe_reward, False)
+    assert label_outcome(safe, stuck, RelayConfig(verify_successes=True)) == (
+        pytest.approx(0.3),
+        False,
+    )
+    # A grasp lifted the object from the stuck state: it keeps its success.
+    lifted = {"c2_before": 0.0, "c2_after": 0.9, "success": True, "stranded": True}
+    assert label_outcome(safe, {**lifted, "verified": True}, cfg) == (pytest.approx(0.9), True)
+    assert label_outcome(safe, {**lifted, "verified": False}, cfg) == (cfg.unsafe_reward, False)
+
+
+def test_the_strand_check_marks_safe_observed_pushes_once(datasets, monkeypatch):
+    """mark_stranded reads each safe, observed push's stored after-observation once; an
+    interrupted pass resumes with the rows it has marked."""
+    from preafford.learning import train
+
+    meta = TrialStore([datasets / "pre"]).meta
+    labels = [{"index": m["index"]} for m in meta]
+    seen = []
+    real = train.stranded
+
+    def counted(points, is_object):
+        seen.append(len(points))
+        return real(points, is_object)
+
+    monkeypatch.setattr(train, "stranded", counted)
+    saved = []
+    train.mark_stranded([datasets / "pre"], labels, progress=False, on_rows=saved.append)
+    observed = [m for m in meta if m["safe"] and m.get("observed_after")]
+    assert len(seen) == len(observed) > 0 and saved
+    for m, r in zip(meta, labels, strict=True):
+        assert ("stranded" in r) == (m in observed)
+        if m in observed:
+            assert isinstance(r["stranded"], bool)
+    train.mark_stranded([datasets / "pre"], labels, progress=False)
+    assert len(seen) == len(observed)
+
+
 def _push_example(shape: int, reward: float, success: bool) -> Example:
     xyz = np.zeros((4, 3), np.float32)
     return Example(

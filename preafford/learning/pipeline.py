@@ -188,8 +188,9 @@ CPU_HIDDEN = 256
 CPU_FRAME = "canonical"
 #: The pre-grasp critic's loss in the CPU presets (see TrainConfig.value_loss).
 CPU_VALUE_LOSS = "mse"
-#: The CPU presets' relay: unsafe pushes ranked below useless ones, successes verified.
-CPU_RELAY = RelayConfig(verify_successes=True)
+#: The CPU presets' relay: unsafe pushes ranked below useless ones, successes verified,
+#: pushes that leave the object stuck rewarded as unsafe (RelayConfig.strand_check).
+CPU_RELAY = RelayConfig(verify_successes=True, strand_check=True)
 #: The CPU presets' inference settings, those of the shipped policy.json, each chosen by
 #: evaluation on validation seeds with the shipped weights (README, Evaluation): theta_g
 #: 0.5 by the Table III sweep (the paper's 0.8 sends most easy objects into a push), three
@@ -517,6 +518,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             "seed": cfg.seed,
             "data": summary["data"],
             "validation": summary["validation"],
+            "relay": asdict(cfg.relay),
         },
     )
     (out / "pipeline.json").write_text(json.dumps(summary, indent=2, default=float))

@@ -65,7 +65,7 @@ from preafford.learning.networks import (
 )
 from preafford.learning.pointnet2 import Hierarchy, PointNet2Config, build_hierarchy, collate
 from preafford.progress import tqdm
-from preafford.sim.screen import grasp_hits
+from preafford.sim.screen import grasp_hits, stranded
 
 #: Shapes with shape % VAL_MODULO == VAL_REMAINDER are held out for validation.
 VAL_MODULO = 5
@@ -162,6 +162,16 @@ class RelayConfig:
     #: (the best-rewarded 10 %). With verify_successes the top-up is verified too, best
     #: reward first, until the pushes it adds all passed (verify_top_up).
     min_proposal_pushes: int = 256
+    #: A safe push after which the object is stuck (no probe push clear in the stored
+    #: observation after it, preafford.sim.screen.stranded: pressed against a wall, sunk
+    #: in a slot) gets ``unsafe_reward``, unless the verification's grasp lifted the
+    #: object from there: the closed loop can neither push on from such a state nor, as
+    #: a rule, grasp it, while c2_hat there is high (the shipped run's 14,778 safe pushes,
+    #: 2026-12-24: 590 leave the object stuck; mean c2_after 0.20 stuck in the slot against
+    #: 0.11, 0.14 against 0.10 at the wall), so eq. 8 rewarded the pushes that lead there.
+    #: With the step limit of 20 it gave Ours 492 of 810 validation episodes against 473
+    #: (README, Evaluation). Not in the paper; False: eq. 8 for every safe push.
+    strand_check: bool = False
 
     def __post_init__(self) -> None:
         if self.top_points < 1 or self.proposals < 1:
@@ -1014,7 +1024,39 @@ def label_outcome(meta: dict, row: dict, cfg: RelayConfig) -> tuple[float, bool]
     reward = push_reward(meta, float(row["c2_before"]), after, cfg)
     if cfg.verified_gain_only and not success:
         reward = min(reward, 0.0)
+    if cfg.strand_check and row.get("stranded") and row.get("verified") is not True:
+        return cfg.unsafe_reward, False
     return reward, success
+
+
+def mark_stranded(
+    dirs: list[Path],
+    labels: list[dict],
+    progress: bool = True,
+    on_rows: Callable[[list[dict]], None] | None = None,
+) -> list[dict]:
+    """Set ``stranded`` (RelayConfig.strand_check) on every row of a safe, observed push
+    that lacks it, from the stored observation after the push; ``on_rows(labels)`` is
+    called now and then so that an interrupted pass resumes. Returns ``labels`` (updated
+    in place)."""
+    store = TrialStore(dirs)
+    position = {m["index"]: i for i, m in enumerate(store.meta)}
+    todo = [
+        r
+        for r in labels
+        if "stranded" not in r
+        and store.meta[position[r["index"]]].get("safe")
+        and store.meta[position[r["index"]]].get("observed_after")
+    ]
+    keys = ["after_points", "after_is_object"]
+    for n, row in enumerate(tqdm(todo, desc="strand check", disable=not progress), 1):
+        a = store.arrays(position[row["index"]], keys)
+        row["stranded"] = stranded(a["after_points"], a["after_is_object"])
+        if on_rows is not None and n % RELAY_SAVE_EVERY == 0:
+            on_rows(labels)
+    if on_rows is not None and todo:
+        on_rows(labels)
+    return labels
 
 
 @dataclass(frozen=True)
@@ -1281,6 +1323,8 @@ def train_pregrasp(
         )
         labels = labels + rows
         write(labels)
+    if relay.strand_check:
+        mark_stranded(dirs, labels, progress, write)
     if relay.verify_successes:
         verify_successes(dirs, grasp_model, labels, relay, workers, progress, write)
         verify_top_up(dirs, grasp_model, labels, relay, workers, progress, write)
@@ -1317,6 +1361,7 @@ __all__ = [
     "RelayConfig",
     "TrainConfig",
     "graspability",
+    "mark_stranded",
     "push_penalty",
     "relay_labels",
     "top_up_order",

@@ -132,6 +132,10 @@ MEET_RADIUS = 0.015
 #: ... when it lies within this cosine of the push's direction (45 degrees): an object
 #: slides along a wall it meets at a glancing angle.
 AHEAD_COS = math.cos(math.pi / 4)
+#: The look-ahead's probe pushes (:func:`probe_pushes`): directions evenly spread about
+#: the vertical, and lengths (m), a short nudge and one of a typical P1 push.
+PROBE_DIRECTIONS = 16
+PROBE_LENGTHS = (0.06, 0.15)
 HAZARDS = ("start_collides", "path_collides", "falls", "drops", "jams")
 #: Each hazard in words (for the explorer and reports).
 HAZARD_TEXT = {
@@ -439,6 +443,53 @@ def push_hazard(
     if jam_check and len(scene) and jam_shift(scene, obj, u, length) < length:
         return "jams"
     return ""
+
+
+def probe_pushes(obj_points: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(contact, displacement) pairs that probe whether any push can move the object: every
+    one of PROBE_DIRECTIONS evenly spread directions at each of PROBE_LENGTHS, at the
+    object point nearest its centroid and at the points nearest a third of the way to
+    either end of its longest horizontal axis. The directions alternate between opposite
+    sides (0, 202.5, 45, 247.5 degrees, ...), so that a state with room on any side meets
+    a clear probe early."""
+    xy = obj_points[:, :2]
+    centre = xy.mean(axis=0)
+    rel = xy - centre
+    # The longest horizontal axis: the principal direction of the observed points.
+    _, _, vt = np.linalg.svd(rel, full_matrices=False)
+    axis = vt[0]
+    reach = float(np.max(np.abs(rel @ axis)))
+    anchors = [centre, centre + axis * reach / 3, centre - axis * reach / 3]
+    contacts = [obj_points[int(np.argmin(np.linalg.norm(xy - a, axis=1)))] for a in anchors]
+    turns = np.arange(PROBE_DIRECTIONS) * (2 * math.pi / PROBE_DIRECTIONS)
+    order = np.stack([np.arange(0, PROBE_DIRECTIONS, 2), np.arange(1, PROBE_DIRECTIONS, 2)])
+    order = (order + np.array([[0], [PROBE_DIRECTIONS // 2]])) % PROBE_DIRECTIONS
+    probes = []
+    for k in order.T.reshape(-1):  # 0, 8+1, 2, 8+3, ...: alternating sides
+        u = np.array([math.cos(turns[k]), math.sin(turns[k])])
+        for length in PROBE_LENGTHS:
+            probes.extend((c, u * length) for c in contacts)
+    return probes
+
+
+def stranded(
+    points: np.ndarray,
+    is_object: np.ndarray,
+    support_margin: float = SUPPORT_MARGIN,
+    drop_margin: float = DROP_MARGIN,
+) -> bool:
+    """Whether the observation shows the object stuck: none of its :func:`probe_pushes`
+    is clear of every hazard (screened as the closed loop screens, at these margins).
+    Pressed against a wall or sunk in a slot, an object is where the loop can push no
+    more, and its grasp there seldom lifts it (README, Evaluation)."""
+    pts = np.asarray(points, np.float64)
+    mask = np.asarray(is_object, bool)
+    if not mask.any():
+        raise ValueError("stranded needs object points")
+    return not any(
+        not push_hazard(pts, mask, c, d, support_margin=support_margin, drop_margin=drop_margin)
+        for c, d in probe_pushes(pts[mask])
+    )
 
 
 def grasp_hits(
