@@ -1051,7 +1051,9 @@ def mark_stranded(
     keys = ["after_points", "after_is_object"]
     for n, row in enumerate(tqdm(todo, desc="strand check", disable=not progress), 1):
         a = store.arrays(position[row["index"]], keys)
-        row["stranded"] = stranded(a["after_points"], a["after_is_object"])
+        seen = np.asarray(a["after_is_object"], bool)
+        # An object out of view after the push tells nothing about being stuck.
+        row["stranded"] = bool(seen.any()) and stranded(a["after_points"], seen)
         if on_rows is not None and n % RELAY_SAVE_EVERY == 0:
             on_rows(labels)
     if on_rows is not None and todo:

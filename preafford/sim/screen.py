@@ -29,6 +29,10 @@ things seen in the points make it unsafe, and each is checked:
   met, and a flat object so pressed is stuck: it does not tip up (README, Scenes), and
   every later push starts in or runs into the wall.
 
+:func:`stranded` asks the same of a state rather than a push: whether any of a fixed set
+of probe pushes is clear, i.e. whether the loop could push the object on from there (the
+relay's ``RelayConfig.strand_check``).
+
 The gripper is taken as its bounding boxes (:func:`preafford.sim.gripper.swept_hits`), and
 the object is assumed to travel with the gripper after contact; both err towards calling a
 push unsafe. What is seen of the scene is taken as solid down to the fingertips' height (a
