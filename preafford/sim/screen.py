@@ -465,12 +465,12 @@ def probe_pushes(obj_points: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     reach = float(np.max(np.abs(rel @ axis)))
     anchors = [centre, centre + axis * reach / 3, centre - axis * reach / 3]
     contacts = [obj_points[int(np.argmin(np.linalg.norm(xy - a, axis=1)))] for a in anchors]
-    turns = np.arange(PROBE_DIRECTIONS) * (2 * math.pi / PROBE_DIRECTIONS)
-    order = np.stack([np.arange(0, PROBE_DIRECTIONS, 2), np.arange(1, PROBE_DIRECTIONS, 2)])
-    order = (order + np.array([[0], [PROBE_DIRECTIONS // 2]])) % PROBE_DIRECTIONS
+    half = PROBE_DIRECTIONS // 2
     probes = []
-    for k in order.T.reshape(-1):  # 0, 8+1, 2, 8+3, ...: alternating sides
-        u = np.array([math.cos(turns[k]), math.sin(turns[k])])
+    for j in range(PROBE_DIRECTIONS):
+        k = (j + half * (j % 2)) % PROBE_DIRECTIONS  # 0, 8+1, 2, 8+3, ...: alternating sides
+        turn = k * (2 * math.pi / PROBE_DIRECTIONS)
+        u = np.array([math.cos(turn), math.sin(turn)])
         for length in PROBE_LENGTHS:
             probes.extend((c, u * length) for c in contacts)
     return probes
