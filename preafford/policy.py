@@ -217,6 +217,10 @@ class PolicyConfig:
     #: The screen also passes over pushes that press the object against a wall seen in
     #: its way (the hazard "jams", preafford.sim.screen.jam_shift; not in the paper).
     jam_screen: bool = True
+    #: The jam check's margin (m): a push that brings the object closer to a wall face
+    #: seen around it must leave its carried outline this far from it, in any direction
+    #: (preafford.sim.screen.wall_clearance; 0: it may end touching it). Not in the paper.
+    jam_margin: float = 0.0
     #: The closed loop executes at most this much (m) of each push, along its direction,
     #: and then observes and plans again (a receding horizon; not in the paper, whose loop
     #: executes every push whole). The push is chosen and scored by C1 whole, and
@@ -286,6 +290,11 @@ class PolicyConfig:
                 raise ValueError(
                     f"PolicyConfig.{name} must be a distance in metres in [{lo}, {hi}], got {value}"
                 )
+        if not (math.isfinite(self.jam_margin) and 0.0 <= self.jam_margin <= hi):
+            raise ValueError(
+                f"PolicyConfig.jam_margin must be a distance in metres in [0, {hi}], "
+                f"got {self.jam_margin}"
+            )
         if self.pivot_rule not in PIVOT_RULES:
             raise ValueError(
                 f"PolicyConfig.pivot_rule must be one of {PIVOT_RULES}, got {self.pivot_rule!r}"
@@ -953,6 +962,7 @@ class PreAffordPolicy:
             jam_check=self.config.jam_screen,
             drop_margin=self.config.drop_margin,
             camera=obs.camera_position if self.config.drop_see_through else None,
+            jam_margin=self.config.jam_margin,
         )
 
     def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:

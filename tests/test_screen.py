@@ -135,6 +135,67 @@ def test_push_that_presses_the_object_against_the_wall_is_caught(wall):
     assert tilt_deg(out.state_after) < 5.0  # flat: it did not tip up
 
 
+def test_the_jam_margin_keeps_a_push_short_of_the_wall(wall):
+    """A push that carries the slab to 0.02 m from the wall's face passes at the default
+    margin and ends there; with a 0.04 m margin it is called a jam, and 0.04 m shorter it
+    passes again."""
+    from preafford.policy import PolicyConfig
+
+    f = wall.feature("wall")
+    a = np.asarray(f.approach)
+    obj = slab(3)
+    centre = np.asarray(f.entry[:2]) - a * (obj.extents[0] / 2 + 0.10)
+    state = resting(obj, x=centre[0], y=centre[1])
+    obs = observe(wall, obj, state, 0)
+    action = _rear_push(wall, obj, state, a, 0.08)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    assert push_hazard(*args) == ""
+    assert push_hazard(*args, jam_margin=0.04) == "jams"
+    shorter = _rear_push(wall, obj, state, a, 0.04)
+    assert (
+        push_hazard(
+            obs.points, obs.is_object, shorter.contact, shorter.displacement, jam_margin=0.04
+        )
+        == ""
+    )
+    _, out = push(wall, obj, state, action)
+    assert out.safe
+    front = (np.asarray(out.state_after.position[:2]) - f.entry[:2]) @ a + obj.extents[0] / 2
+    assert -0.04 < front < 0.0  # short of the face, closer than the margin
+    assert PolicyConfig().jam_margin == 0.0
+    with pytest.raises(ValueError, match="jam_margin must be a distance in metres"):
+        PolicyConfig(jam_margin=-0.01)
+
+
+def test_the_jam_margin_catches_a_glancing_push_into_the_wall(wall):
+    """A push 60 degrees off the wall's normal meets the wall at a glancing angle, which
+    the plain jam check lets pass; the slab slides along the wall and ends against it
+    (the dead end of the wall scene, see the test above). With a margin the screen calls
+    it a jam; the same push turned away from the wall is no jam."""
+    f = wall.feature("wall")
+    a = np.asarray(f.approach)
+    obj = slab(2)
+    centre = np.asarray(f.entry[:2]) - a[:2] * (obj.extents[0] / 2 + 0.03)
+    state = resting(obj, x=centre[0], y=centre[1])
+    obs = observe(wall, obj, state, 0)
+    turn = math.radians(60.0)
+    c, s = math.cos(turn), math.sin(turn)
+    toward = (a[0] * c - a[1] * s, a[0] * s + a[1] * c)
+    action = _rear_push(wall, obj, state, toward, 0.10)
+    args = (obs.points, obs.is_object, action.contact, action.displacement)
+    assert push_hazard(*args) == ""
+    assert push_hazard(*args, jam_margin=0.04) == "jams"
+    _, out = push(wall, obj, state, action)
+    assert out.safe
+    front = (np.asarray(out.state_after.position[:2]) - f.entry[:2]) @ a[:2] + obj.extents[0] / 2
+    assert front == pytest.approx(0.0, abs=0.005)  # against the wall's face
+    away = _rear_push(wall, obj, state, (-toward[0], -toward[1]), 0.10)
+    hazard = push_hazard(
+        obs.points, obs.is_object, away.contact, away.displacement, jam_margin=0.04
+    )
+    assert hazard != "jams"
+
+
 def test_a_push_up_the_ramp_is_not_called_a_jam():
     """The ramp's foot rises from the table: the slab rides up it, so the jam check lets
     the push pass (the gripper stops short of the plank)."""

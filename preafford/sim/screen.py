@@ -27,7 +27,9 @@ things seen in the points make it unsafe, and each is checked:
   points more than RIDE_STEP above its lowest point (:func:`jam_shift`): a wall's face,
   not a ramp's foot, which it rides up. The gripper then presses it against what it
   met, and a flat object so pressed is stuck: it does not tip up (README, Scenes), and
-  every later push starts in or runs into the wall.
+  every later push starts in or runs into the wall. With a ``jam_margin`` a push that
+  ends the object nearer a wall face than that, in any direction, is a jam too
+  (:func:`wall_clearance`: a glancing push slides it along the wall into contact).
 
 :func:`stranded` asks the same of a state rather than a push: whether any of a fixed set
 of probe pushes is clear, i.e. whether the loop could push the object on from there (the
@@ -343,6 +345,26 @@ def jam_shift(
     return math.inf
 
 
+def wall_clearance(
+    scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
+) -> float:
+    """How close (m, horizontally) the object, carried ``length`` along the unit vector
+    ``u`` (xy), ends to seen scene points more than RIDE_STEP above its lowest point (a
+    wall's face, in any direction: a push at a glancing angle slides it along the wall
+    into contact, which :func:`jam_shift` lets pass); inf when the push does not bring it
+    closer to them than it was (a push away from a wall, or along one it already
+    touches) or none are seen."""
+    bottom = float(obj_points[:, 2].min())
+    high = scene_points[scene_points[:, 2] > bottom + RIDE_STEP]
+    if not len(high):
+        return math.inf
+    outline, _ = _carry_steps(obj_points, length)
+    tree = cKDTree(high[:, :2])
+    before = float(tree.query(outline)[0].min())
+    after = float(tree.query(outline + u[:2] * length)[0].min())
+    return after if after < before else math.inf
+
+
 def _approach_hazard(
     obj: np.ndarray,
     scene: np.ndarray,
@@ -419,13 +441,17 @@ def push_hazard(
     jam_check: bool = True,
     drop_margin: float = DROP_MARGIN,
     camera: np.ndarray | None = None,
+    jam_margin: float = 0.0,
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
     land (see SUPPORT_MARGIN), ``drop_margin`` (m) how far short of a pit's lip it must
-    stay (DROP_MARGIN); ``drop_check`` / ``jam_check`` False skip ``"drops"`` /
-    ``"jams"``; ``camera`` (the observing camera's position) lets the drop check tell
-    empty space the camera saw through from hidden support (:func:`drop_beyond`)."""
+    stay (DROP_MARGIN), ``jam_margin`` (m) how far from a wall's face the carried object
+    must end when the push brings it closer (:func:`wall_clearance`; 0: it may end
+    touching it); ``drop_check`` / ``jam_check`` False
+    skip ``"drops"`` / ``"jams"``; ``camera`` (the observing camera's position) lets the
+    drop check tell empty space the camera saw through from hidden support
+    (:func:`drop_beyond`)."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
@@ -444,8 +470,11 @@ def push_hazard(
     if drop_check and len(scene):
         if drop_beyond(scene, obj, u, length, drop_margin, camera) > -drop_margin:
             return "drops"
-    if jam_check and len(scene) and jam_shift(scene, obj, u, length) < length:
-        return "jams"
+    if jam_check and len(scene):
+        if jam_shift(scene, obj, u, length) < length:
+            return "jams"
+        if jam_margin > 0.0 and wall_clearance(scene, obj, u, length) < jam_margin:
+            return "jams"
     return ""
 
 
