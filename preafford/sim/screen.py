@@ -316,6 +316,15 @@ def drop_beyond(
     return worst
 
 
+def _above(
+    scene_points: np.ndarray, obj_points: np.ndarray, rise: float
+) -> tuple[float, np.ndarray]:
+    """The object's lowest observed height and the scene points more than ``rise`` (m)
+    above it."""
+    bottom = float(obj_points[:, 2].min())
+    return bottom, scene_points[scene_points[:, 2] > bottom + rise]
+
+
 def jam_shift(
     scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
 ) -> float:
@@ -323,8 +332,7 @@ def jam_shift(
     first meets seen scene points above its level ahead of it, if what it meets first
     rises more than RIDE_STEP above its lowest point (a wall); inf when it meets nothing
     or only what it rides up (a ramp's foot) within ``length``."""
-    bottom = float(obj_points[:, 2].min())
-    above = scene_points[scene_points[:, 2] > bottom + SUPPORT_RISE]
+    bottom, above = _above(scene_points, obj_points, SUPPORT_RISE)
     if not len(above):
         return math.inf
     outline, shifts = _carry_steps(obj_points, length)
@@ -354,8 +362,7 @@ def wall_clearance(
     into contact, which :func:`jam_shift` lets pass); inf when the push does not bring it
     closer to them than it was (a push away from a wall, or along one it already
     touches) or none are seen."""
-    bottom = float(obj_points[:, 2].min())
-    high = scene_points[scene_points[:, 2] > bottom + RIDE_STEP]
+    _, high = _above(scene_points, obj_points, RIDE_STEP)
     if not len(high):
         return math.inf
     outline, _ = _carry_steps(obj_points, length)
