@@ -455,10 +455,9 @@ def push_hazard(
     land (see SUPPORT_MARGIN), ``drop_margin`` (m) how far short of a pit's lip it must
     stay (DROP_MARGIN), ``jam_margin`` (m) how far from a wall's face the carried object
     must end when the push brings it closer (:func:`wall_clearance`; 0: it may end
-    touching it); ``drop_check`` / ``jam_check`` False
-    skip ``"drops"`` / ``"jams"``; ``camera`` (the observing camera's position) lets the
-    drop check tell empty space the camera saw through from hidden support
-    (:func:`drop_beyond`)."""
+    touching it); ``drop_check`` / ``jam_check`` False skip ``"drops"`` / ``"jams"``;
+    ``camera`` (the observing camera's position) lets the drop check tell empty space the
+    camera saw through from hidden support (:func:`drop_beyond`)."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
