@@ -284,17 +284,14 @@ class PolicyConfig:
                 f"PolicyConfig.verify_score must be a C2 score in [0, 1], got {self.verify_score}"
             )
         lo, hi = FALL_MARGIN_RANGE
-        for name in ("fall_margin", "drop_margin"):
+        # A negative jam margin would shorten the push the jam check follows.
+        for name, low in (("fall_margin", lo), ("drop_margin", lo), ("jam_margin", 0.0)):
             value = getattr(self, name)
-            if not (math.isfinite(value) and lo <= value <= hi):
+            if not (math.isfinite(value) and low <= value <= hi):
                 raise ValueError(
-                    f"PolicyConfig.{name} must be a distance in metres in [{lo}, {hi}], got {value}"
+                    f"PolicyConfig.{name} must be a distance in metres in [{low}, {hi}], "
+                    f"got {value}"
                 )
-        if not (math.isfinite(self.jam_margin) and 0.0 <= self.jam_margin <= hi):
-            raise ValueError(
-                f"PolicyConfig.jam_margin must be a distance in metres in [0, {hi}], "
-                f"got {self.jam_margin}"
-            )
         if self.pivot_rule not in PIVOT_RULES:
             raise ValueError(
                 f"PolicyConfig.pivot_rule must be one of {PIVOT_RULES}, got {self.pivot_rule!r}"

@@ -1041,13 +1041,8 @@ def mark_stranded(
     in place)."""
     store = TrialStore(dirs)
     position = {m["index"]: i for i, m in enumerate(store.meta)}
-    todo = [
-        r
-        for r in labels
-        if "stranded" not in r
-        and store.meta[position[r["index"]]].get("safe")
-        and store.meta[position[r["index"]]].get("observed_after")
-    ]
+    observed = {m["index"] for m in store.meta if m.get("safe") and m.get("observed_after")}
+    todo = [r for r in labels if "stranded" not in r and r["index"] in observed]
     keys = ["after_points", "after_is_object"]
     for n, row in enumerate(tqdm(todo, desc="strand check", disable=not progress), 1):
         a = store.arrays(position[row["index"]], keys)
