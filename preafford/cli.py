@@ -353,6 +353,10 @@ def pipeline(
         int,
         typer.Option(help="Camera views recorded of each grasped state (0: the preset's)."),
     ] = 0,
+    shapes_per_category: Annotated[
+        int,
+        typer.Option(help="Shapes drawn per category, a fifth held out (0: the preset's)."),
+    ] = 0,
     paper_success: Annotated[
         bool,
         typer.Option(
@@ -375,6 +379,8 @@ def pipeline(
             cfg = replace(cfg, pivot_trials=pivot_trials)
         if grasp_views:  # several views per grasped state (1 in every preset)
             cfg = replace(cfg, grasp_views=grasp_views)
+        if shapes_per_category:  # more (or fewer) procedural shapes (10 in every preset)
+            cfg = replace(cfg, shapes_per_category=shapes_per_category)
         if paper_success:  # the paper's grasp success labels every stage (paper preset's)
             cfg = replace(cfg, label_max_slip=None, relay=replace(cfg.relay, verify_max_slip=None))
         summary = run_pipeline(cfg, out, workers=workers)

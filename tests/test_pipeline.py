@@ -268,3 +268,33 @@ def test_pipeline_cli_paper_success_labels_every_stage_by_the_papers_rule(tmp_pa
         assert (
             replace(seen[-1], label_max_slip=0.02, relay=PRESETS["small"].relay) == PRESETS["small"]
         )
+
+
+def test_pipeline_cli_shapes_per_category_reaches_every_collection(tmp_path, monkeypatch):
+    """``pipeline --shapes-per-category N`` draws every stage's objects from N shapes per
+    category; the config refuses a count that would leave no held-out shape or reach the
+    evaluation's shape seeds."""
+    from typer.testing import CliRunner
+
+    import preafford.learning.pipeline as pipeline
+    from preafford.cli import app
+
+    seen = []
+
+    def capture(cfg, out, n, **kwargs):
+        seen.append(cfg)
+        if cfg.kind == "pregrasp":
+            raise ValueError("stopped before training the pre-grasp module")
+
+    monkeypatch.setattr(pipeline, "collect", capture)
+    monkeypatch.setattr(pipeline, "train_grasp", lambda *a, **k: {})
+    base = ["pipeline", "--config", "small", "--out", str(tmp_path / "run")]
+    result = CliRunner().invoke(app, [*base, "--shapes-per-category", "40"])
+    assert result.exit_code == 2 and "stopped before training" in result.output
+    assert [c.kind for c in seen] == ["grasp", "grasp", "pregrasp"]
+    assert all(c.shapes_per_category == 40 for c in seen)
+    with pytest.raises(ValueError, match=r"shapes_per_category must be in \[5, 100\]"):
+        replace(PRESETS["small"], shapes_per_category=101)
+    with pytest.raises(ValueError, match=r"shapes_per_category must be in \[5, 100\]"):
+        replace(PRESETS["small"], shapes_per_category=4)
+    assert PRESETS["default"].shapes_per_category == 10

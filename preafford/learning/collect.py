@@ -77,8 +77,8 @@ class CollectConfig:
     scenes: tuple[str, ...] = TRAIN_SCENES
     #: Categories to draw from; default: hard + easy train (grasp), hard train (pregrasp).
     categories: tuple[str, ...] = ()
-    #: Shape seeds 0..shapes_per_category-1 are the training shapes of every category;
-    #: seeds from there on are held out for validation.
+    #: Shape seeds 0..shapes_per_category-1 of every category are drawn from; training
+    #: holds out those with ``shape % 5 == 4`` for validation (train.VAL_MODULO).
     shapes_per_category: int = 10
     #: Scene variations drawn per trial: scene seed in [0, scene_variants).
     scene_variants: int = 50

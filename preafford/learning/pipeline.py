@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from preafford.config import LABEL_MAX_SLIP
+from preafford.evaluate import EVAL_SHAPE_OFFSET
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.pointnet2 import PointNet2Config
@@ -61,6 +62,9 @@ class PipelineConfig:
     onpolicy_lr: float = 5e-4
     #: Points stored per observation (training resolution).
     n_points: int = 2048
+    #: CollectConfig.shapes_per_category of every collection: shape seeds 0..N-1 of each
+    #: category are drawn from, those with ``shape % 5 == 4`` held out for validation.
+    shapes_per_category: int = 10
     #: CollectConfig.grasp_views of every grasp stage (views recorded per grasped state,
     #: each an example with the same grasps' labels; 1: the paper's one).
     grasp_views: int = 1
@@ -129,6 +133,12 @@ class PipelineConfig:
             # Checked here, not hours later when the stage builds its CollectConfig.
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"PipelineConfig.{name} must be in [0, 1]")
+        if not 5 <= self.shapes_per_category <= EVAL_SHAPE_OFFSET:
+            raise ValueError(
+                f"PipelineConfig.shapes_per_category must be in [5, {EVAL_SHAPE_OFFSET}] (every "
+                "fifth shape is held out for validation, and evaluation draws its shapes from "
+                f"seed {EVAL_SHAPE_OFFSET} on), got {self.shapes_per_category}"
+            )
         if self.grasp_views < 1:
             raise ValueError("PipelineConfig.grasp_views must be >= 1 (1: one view per state)")
         if self.onpolicy_rounds < 1:
@@ -324,9 +334,14 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         pivot_share=cfg.grasp_pivot_share,
         grasp_views=cfg.grasp_views,
         grasp_max_slip=cfg.label_max_slip,
+        shapes_per_category=cfg.shapes_per_category,
     )
     pcfg = CollectConfig(
-        kind="pregrasp", seed=cfg.seed, n_points=cfg.n_points, grasp_max_slip=cfg.label_max_slip
+        kind="pregrasp",
+        seed=cfg.seed,
+        n_points=cfg.n_points,
+        grasp_max_slip=cfg.label_max_slip,
+        shapes_per_category=cfg.shapes_per_category,
     )
     stage(
         "collect_grasp",
@@ -461,6 +476,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             n_points=cfg.n_points,
             feature_share=cfg.pivot_feature_share,
             grasp_max_slip=cfg.label_max_slip,
+            shapes_per_category=cfg.shapes_per_category,
         )
         stage(
             "collect_pivot",
