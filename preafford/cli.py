@@ -110,6 +110,9 @@ def collect(
     grasp_views: Annotated[
         int, typer.Option(help="Grasp trials: camera views recorded of each grasped state.")
     ] = 1,
+    shapes_per_category: Annotated[
+        int, typer.Option(help="Shape seeds 0..N-1 of each category are drawn from.")
+    ] = 10,
     paper_success: Annotated[
         bool,
         typer.Option(
@@ -145,6 +148,7 @@ def collect(
             n_points=points,
             feature_share=feature_share,
             grasp_views=grasp_views,
+            shapes_per_category=shapes_per_category,
             **kw,
             **({"grasp_max_slip": None} if paper_success else {}),
         )

@@ -9,7 +9,7 @@ train and test, over a theta_g sweep; Table II runs at the policy's own theta_g.
 A trial is a pure function of (setting, category, scene, k, seed): scene variation,
 shape, placement and camera views are all seeded, and the same trial index gives the
 same start for every setting (paired comparison). Shapes are drawn from seeds >= 100,
-which no collection ever uses (collection uses 0 .. shapes_per_category - 1): the train
+which no collection ever uses (collections draw 0 .. shapes_per_category - 1 < 100): the train
 categories are seen, their evaluated shapes are not. The object is placed near one of
 the scene's features (random for multi) at 0.02-0.20 m. The metric is the grasp success
 after pre-grasping: the final grasp of the episode lifts the object (GraspOutcome).
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from preafford.geometry import SCENES, SPLITS
+from preafford.geometry import EVAL_SHAPE_OFFSET, SCENES, SPLITS
 from preafford.policy import STOP_REASONS
 from preafford.sim.primitives import GRASP_CAUSES
 
@@ -45,8 +45,6 @@ SETTING_LABELS = {
     # Not in the paper: "Ours" with the wall pivot module (run when the model has one).
     "preafford_pivot": "Ours + wall pivot (extension)",
 }
-#: Shape seeds of evaluated objects start here (never collected).
-EVAL_SHAPE_OFFSET = 100
 #: Distance range (m) of the object from the chosen feature.
 EVAL_DISTANCE = (0.02, 0.20)
 THETA_SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)

@@ -400,3 +400,24 @@ def test_fitted_pushes_carry_the_object_onto_the_edge():
     assert not any(run_trial(plain, i).meta["fitted_length"] for i in range(2))
     with pytest.raises(ValueError, match="fitted_share must be in"):
         CollectConfig(kind="pregrasp", fitted_share=-0.1)
+
+
+def test_collections_draw_their_shapes_below_the_evaluated_ones(tmp_path):
+    from preafford.geometry import EVAL_SHAPE_OFFSET
+
+    # Every shape seed 0..N-1 is drawn, none at or above N.
+    rng = np.random.default_rng(0)
+    cfg = CollectConfig(kind="grasp", shapes_per_category=40)
+    shapes = {collect_mod._draw_setup(cfg, rng)[2]["shape"] for _ in range(600)}
+    assert shapes == set(range(40))
+    # A count that reaches the evaluation's shape seeds is refused, by the CLI too, and
+    # nothing is collected.
+    with pytest.raises(ValueError, match=f"shapes_per_category must be <= {EVAL_SHAPE_OFFSET}"):
+        CollectConfig(shapes_per_category=EVAL_SHAPE_OFFSET + 1)
+    out = tmp_path / "d"
+    result = CliRunner().invoke(
+        app,
+        ["collect", "grasp", "--out", str(out), "--trials", "2", "--shapes-per-category", "101"],
+    )
+    assert result.exit_code == 2 and "must be <= 100" in result.output
+    assert not out.exists()

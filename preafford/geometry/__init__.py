@@ -1,10 +1,17 @@
 """Scenes and objects declared once, as data, read by physics, camera, UI and recorder."""
 
-from preafford.geometry.objects import CATEGORIES, SPLITS, ObjectSpec, make_object
+from preafford.geometry.objects import (
+    CATEGORIES,
+    EVAL_SHAPE_OFFSET,
+    SPLITS,
+    ObjectSpec,
+    make_object,
+)
 from preafford.geometry.scenes import SCENES, TRAIN_SCENES, Box, Feature, SceneSpec, make_scene
 
 __all__ = [
     "CATEGORIES",
+    "EVAL_SHAPE_OFFSET",
     "SCENES",
     "SPLITS",
     "TRAIN_SCENES",

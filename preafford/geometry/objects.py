@@ -134,6 +134,10 @@ class Category:
 
 CATEGORIES: dict[str, Category] = {}
 
+#: Shape seeds of evaluated objects start here; collections draw theirs below it, so a
+#: training shape is never evaluated.
+EVAL_SHAPE_OFFSET = 100
+
 #: Which categories are hard/easy to grasp and which are held out for testing. The one
 #: place the split is declared; a test asserts train and test are disjoint.
 SPLITS: dict[str, dict[str, list[str]]] = {

@@ -39,7 +39,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, LABEL_MAX_SLIP, SimConfig, check_max_slip, labelling_sim
-from preafford.geometry import SPLITS, TRAIN_SCENES, ObjectSpec, SceneSpec, make_object, make_scene
+from preafford.geometry import (
+    EVAL_SHAPE_OFFSET,
+    SPLITS,
+    TRAIN_SCENES,
+    ObjectSpec,
+    SceneSpec,
+    make_object,
+    make_scene,
+)
 from preafford.learning.dataset import view_prefix
 from preafford.sim import grasp, observe, pivot, place, push
 from preafford.sim.camera import CameraConfig, Observation, network_frame, view_contacts
@@ -239,6 +247,12 @@ class CollectConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"CollectConfig.{name} must be >= 1")
+        if self.shapes_per_category > EVAL_SHAPE_OFFSET:
+            raise ValueError(
+                f"CollectConfig.shapes_per_category must be <= {EVAL_SHAPE_OFFSET} (evaluation "
+                f"draws its shapes from seed {EVAL_SHAPE_OFFSET} on), "
+                f"got {self.shapes_per_category}"
+            )
         if self.prior_pushes < 0:
             raise ValueError(f"CollectConfig.prior_pushes must be >= 0, got {self.prior_pushes}")
         if self.proposal_model and self.kind == "pivot":

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from preafford.config import LABEL_MAX_SLIP
-from preafford.evaluate import EVAL_SHAPE_OFFSET
+from preafford.geometry import EVAL_SHAPE_OFFSET
 from preafford.learning.collect import CollectConfig, collect
 from preafford.learning.networks import ModuleConfig
 from preafford.learning.pointnet2 import PointNet2Config
