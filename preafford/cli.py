@@ -504,6 +504,29 @@ def data_decisions(
     typer.echo(json.dumps(report, indent=2))
 
 
+@data_app.command("validate")
+def data_validate(
+    data: Annotated[list[Path], typer.Argument(help="Grasp dataset directories.")],
+    model: Annotated[
+        list[str],
+        typer.Option(help="Policy or grasp module directory; repeat (default: shipped)"),
+    ] = None,
+    all_shapes: Annotated[
+        bool, typer.Option("--all-shapes", help="Every state, not only held-out shapes.")
+    ] = False,
+) -> None:
+    """Each grasp module's validation metrics (critic accuracy / AUC, c2_hat's AUC over
+    hard-object states, proposal coverage) on the same stored states (JSON)."""
+    from preafford.learning.decisions import grasp_validation
+
+    try:
+        report = grasp_validation(data, list(model or [""]), not all_shapes)
+    except (ValueError, OSError) as exc:  # a bad dataset or checkpoint
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(report, indent=2))
+
+
 @bench_app.command("infer")
 def bench_infer_cmd(
     model: Annotated[str, typer.Option(help="Policy directory (default: the shipped one).")] = "",

@@ -86,3 +86,54 @@ def test_decisions_refuse_other_datasets_and_report_errors_on_the_command_line(
     out = json.loads(res.stdout[res.stdout.index("{") :])
     got = out["models"]["default"]
     assert got["hard"]["states"] + got["easy"]["states"] == 2
+
+
+def test_grasp_validation_puts_modules_from_policies_and_runs_on_one_set_of_states(grasp_data):
+    from preafford.learning.decisions import grasp_validation
+    from preafford.learning.train import is_validation
+
+    # The shipped backbone samples 512 points first: the fixture's 256-point clouds are
+    # refused with a clear error, so these states are stored at 1,024.
+    with pytest.raises(ValueError, match="use more points"):
+        grasp_validation([grasp_data / "grasp"], [""], held_out_only=False, progress=False)
+    data, strict = grasp_data / "grasp1024", str(grasp_data / "strict")
+    cfg = CollectConfig(kind="grasp", categories=("tablet", "mug"), **{**DATA, "n_points": 1024})
+    collect(cfg, data, 4, workers=1, progress=False)
+    module_dir = str(DEFAULT_MODEL / "grasp")
+    report = grasp_validation([data], ["", strict, module_dir], held_out_only=False, progress=False)
+    store = TrialStore(data)
+    assert report["states"] == len(store)
+    assert report["hard_states"] == sum(
+        cached_object(m["category"], m["shape"]).hard for m in store.meta
+    )
+    # The same weights reached as a policy, another policy directory and a module directory.
+    a, b, c = (report["models"][k] for k in ("default", strict, module_dir))
+    assert a == b == c
+    assert 0.0 <= a["critic_accuracy"] <= 1.0
+    # Coverage needs a grasp that lifted, the AUCs both outcomes: absent or a rate.
+    for key in ("proposal_coverage", "critic_auc", "graspability_auc_hard"):
+        assert a.get(key) is None or 0.0 <= a[key] <= 1.0, key
+    # Held out: only the validation shapes' states, or a clear error when there are none.
+    held = sum(is_validation(int(m["shape"])) for m in store.meta)
+    if held:
+        assert grasp_validation([data], [""], progress=False)["states"] == held
+    else:
+        with pytest.raises(DatasetError, match="no held-out states"):
+            grasp_validation([data], [""], progress=False)
+    res = CliRunner().invoke(app, ["data", "validate", str(data), "--all-shapes"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout[res.stdout.index("{") :])["models"]["default"] == a
+
+
+def test_grasp_validation_refuses_push_data_and_missing_models(grasp_data, tmp_path):
+    from preafford.learning.decisions import grasp_validation
+
+    collect(CollectConfig(kind="pregrasp", **DATA), tmp_path / "pre", 1, workers=1, progress=False)
+    with pytest.raises(DatasetError, match="expected grasp trials"):
+        grasp_validation([tmp_path / "pre"], [""], held_out_only=False, progress=False)
+    with pytest.raises(ValueError, match="at least one policy or module"):
+        grasp_validation([grasp_data / "grasp"], [], progress=False)
+    res = CliRunner().invoke(
+        app, ["data", "validate", str(grasp_data / "grasp"), "--model", str(tmp_path / "none")]
+    )
+    assert res.exit_code == 2 and "error:" in res.output

@@ -161,3 +161,49 @@ def grasp_decisions(
             },
         }
     return out
+
+
+def grasp_module_of(model: str):
+    """The grasp module of a policy directory ("" for the shipped one) or a module
+    directory (``RUN/module``, as training writes it)."""
+    from preafford.learning.checkpoint import load_module
+    from preafford.policy import POLICY_FILE
+
+    if not model or (Path(model) / POLICY_FILE).exists():
+        return _policy(model).grasp_module
+    return load_module(Path(model), action="grasp")
+
+
+def grasp_validation(
+    data: list[Path | str], models: list[str], held_out_only: bool = True, progress: bool = True
+) -> dict:
+    """Training's validation metrics of each grasp module (``grasp_module_of``) on the same
+    stored states of the grasp datasets ``data``: critic accuracy and AUC over the recorded
+    grasps, ``graspability_auc_hard`` (how c2_hat ranks hard-object states where a
+    recorded grasp lifted above those where none did) and proposal coverage. Two runs'
+    own metrics are measured on their own held-out shapes; this puts their modules on one
+    set, e.g. a held-out set neither trained on."""
+    import torch
+
+    from preafford.learning.train import ExampleSet, load_grasp_examples, validate_module
+
+    if not models:
+        raise ValueError("give at least one policy or module directory (--model)")
+    modules = {m or "default": grasp_module_of(m) for m in models}  # fails early
+    try:
+        examples = load_grasp_examples([Path(d) for d in data])
+    except ValueError as exc:  # a pre-grasp or pivot dataset
+        raise DatasetError(str(exc)) from None
+    if held_out_only:
+        examples = [e for e in examples if is_validation(e.shape_key[1])]
+    if not examples:
+        raise DatasetError(f"{data} has no {'held-out ' if held_out_only else ''}states")
+    sets: dict = {}  # one hierarchy per backbone layout
+    report = {"states": len(examples), "hard_states": sum(e.hard for e in examples), "models": {}}
+    for name, module in modules.items():
+        key = repr(module.config.backbone)
+        if key not in sets:
+            sets[key] = ExampleSet(examples, module.config.backbone, progress)
+        metrics = validate_module(module, sets[key], examples, torch.device("cpu"))
+        report["models"][name] = {k: v for k, v in metrics.items() if k != "val_examples"}
+    return report
