@@ -327,22 +327,20 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         timings[name] = round(time.perf_counter() - t, 1)
         return result
 
+    # What every collection of the run shares (each kind adds its own fields).
+    run_wide = dict(
+        seed=cfg.seed,
+        n_points=cfg.n_points,
+        grasp_max_slip=cfg.label_max_slip,
+        shapes_per_category=cfg.shapes_per_category,
+    )
     gcfg = CollectConfig(
         kind="grasp",
-        seed=cfg.seed,
-        n_points=cfg.n_points,
         pivot_share=cfg.grasp_pivot_share,
         grasp_views=cfg.grasp_views,
-        grasp_max_slip=cfg.label_max_slip,
-        shapes_per_category=cfg.shapes_per_category,
+        **run_wide,
     )
-    pcfg = CollectConfig(
-        kind="pregrasp",
-        seed=cfg.seed,
-        n_points=cfg.n_points,
-        grasp_max_slip=cfg.label_max_slip,
-        shapes_per_category=cfg.shapes_per_category,
-    )
+    pcfg = CollectConfig(kind="pregrasp", **run_wide)
     stage(
         "collect_grasp",
         lambda: collect(
@@ -470,14 +468,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         )
     pivot_module, pivot_summary = None, {}
     if cfg.pivot_trials:
-        vcfg = CollectConfig(
-            kind="pivot",
-            seed=cfg.seed,
-            n_points=cfg.n_points,
-            feature_share=cfg.pivot_feature_share,
-            grasp_max_slip=cfg.label_max_slip,
-            shapes_per_category=cfg.shapes_per_category,
-        )
+        vcfg = CollectConfig(kind="pivot", feature_share=cfg.pivot_feature_share, **run_wide)
         stage(
             "collect_pivot",
             collect,
