@@ -361,6 +361,13 @@ def pipeline(
         int,
         typer.Option(help="Shapes drawn per category, a fifth held out (0: the preset's)."),
     ] = 0,
+    grasp_seeds: Annotated[
+        int,
+        typer.Option(
+            help="Train the grasp stages with this many seeds and keep the module whose "
+            "c2_hat ranks the held-out hard states best (0: the preset's, 1)."
+        ),
+    ] = 0,
     paper_success: Annotated[
         bool,
         typer.Option(
@@ -385,6 +392,8 @@ def pipeline(
             cfg = replace(cfg, grasp_views=grasp_views)
         if shapes_per_category:  # more (or fewer) procedural shapes (10 in every preset)
             cfg = replace(cfg, shapes_per_category=shapes_per_category)
+        if grasp_seeds:  # several training seeds of the grasp stages (1 in every preset)
+            cfg = replace(cfg, grasp_seeds=grasp_seeds)
         if paper_success:  # the paper's grasp success labels every stage (paper preset's)
             cfg = replace(cfg, label_max_slip=None, relay=replace(cfg.relay, verify_max_slip=None))
         summary = run_pipeline(cfg, out, workers=workers)

@@ -298,3 +298,118 @@ def test_pipeline_cli_shapes_per_category_reaches_every_collection(tmp_path, mon
     with pytest.raises(ValueError, match=r"shapes_per_category must be in \[5, 100\]"):
         replace(PRESETS["small"], shapes_per_category=4)
     assert PRESETS["default"].shapes_per_category == 10
+
+
+def test_pipeline_with_two_grasp_seeds_keeps_the_better_ranked_module(tmp_path, monkeypatch):
+    """``grasp_seeds`` 2: a second chain of grasp stages with the next training seed on the
+    same first-stage data and on-policy states; the run goes on with the candidate whose
+    c2_hat ranks the shared held-out states best, and a resume reuses the choice."""
+    from preafford.learning import decisions
+    from preafford.learning.checkpoint import load_module
+
+    calls = []
+
+    def fake_validation(data, models, progress=True):
+        calls.append(([str(d) for d in data], list(models)))
+        return {
+            "states": 7,
+            "hard_states": 3,
+            "models": {
+                m: {"graspability_auc_hard": s} for m, s in zip(models, (0.5, 0.7), strict=True)
+            },
+        }
+
+    monkeypatch.setattr(decisions, "grasp_validation", fake_validation)
+    cfg = PipelineConfig(
+        name="tiny",
+        grasp_trials=6,
+        pregrasp_trials=3,
+        grasp_train=_tiny("grasp"),
+        pregrasp_train=_tiny("push"),
+        onpolicy_trials=3,
+        onpolicy_steps=(2, 1, 1),
+        n_points=256,
+        grasp_seeds=2,
+    )
+    summary = _run(cfg, tmp_path)
+    out = tmp_path / "run"
+    first = json.loads((out / "grasp_seed1" / "metrics.json").read_text())
+    assert first["config"]["seed"] == cfg.grasp_train.seed + 1 and first["trials"] == 6
+    on = TrialStore(out / "data" / "grasp_onpolicy_seed1")
+    assert sorted(m["index"] for m in on.meta) == [6, 7, 8]  # candidate 0's states
+    assert on.config["proposal_model"] == str(out / "grasp_seed1" / "module")
+    tuned = json.loads((out / "grasp_onpolicy_seed1" / "metrics.json").read_text())
+    assert tuned["config"]["seed"] == 1 and tuned["trials"] == 9
+    assert tuned["config"]["init"] == str(out / "grasp_seed1" / "module")
+    candidates = [
+        str(out / "grasp_onpolicy" / "module"),
+        str(out / "grasp_onpolicy_seed1" / "module"),
+    ]
+    data = out / "data"
+    assert calls == [
+        (
+            [str(data / "grasp"), str(data / "grasp_onpolicy"), str(data / "grasp_onpolicy_seed1")],
+            candidates,
+        )
+    ]
+    assert summary["grasp_seeds"]["chosen"] == 1
+    assert summary["grasp_seeds"]["graspability_auc_hard"] == [0.5, 0.7]
+    # The relay and the policy use the chosen candidate's module.
+    pre = json.loads((out / "pregrasp" / "metrics.json").read_text())
+    assert pre["grasp_model"] == candidates[1]
+    policy = PreAffordPolicy.load(out / "policy")
+    assert policy.meta["grasp_seeds"]["chosen"] == 1
+    chosen = load_module(candidates[1], action="grasp")
+    for k, v in chosen.state_dict().items():
+        assert (v == policy.grasp_module.state_dict()[k]).all(), k
+    assert {"train_grasp_seed1", "train_grasp_onpolicy_seed1", "choose_grasp_seed"} <= set(
+        summary["stage_seconds"]
+    )
+    again = _run(cfg, tmp_path)  # resumed: the stored choice, nothing validated again
+    assert again["grasp_seeds"]["chosen"] == 1 and len(calls) == 1
+
+
+def test_grasp_seed_choice_ranks_undefined_scores_last_and_ties_to_the_first(tmp_path, monkeypatch):
+    from preafford.learning import decisions
+    from preafford.learning.pipeline import _choose_grasp_seed
+
+    chains = [(tmp_path / f"g{k}", [tmp_path / "data"], {}) for k in range(3)]
+    nan = float("nan")
+    for scores, chosen in (((nan, 0.6, 0.6), 1), ((None, nan, 0.2), 2), ((None,) * 3, 0)):
+        (tmp_path / "grasp_seeds.json").unlink(missing_ok=True)
+
+        def fake(data, models, progress=True, scores=scores):
+            return {
+                "states": 1,
+                "hard_states": 1,
+                "models": {
+                    m: {"graspability_auc_hard": s} for m, s in zip(models, scores, strict=True)
+                },
+            }
+
+        monkeypatch.setattr(decisions, "grasp_validation", fake)
+        assert _choose_grasp_seed(chains, tmp_path, False)["chosen"] == chosen
+
+
+def test_grasp_seeds_are_checked_and_the_cli_sets_them(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import preafford.learning.pipeline as pipeline
+    from preafford.cli import app
+
+    with pytest.raises(ValueError, match="grasp_seeds must be >= 1"):
+        replace(PRESETS["small"], grasp_seeds=0)
+    assert all(p.grasp_seeds == 1 for p in PRESETS.values())
+    seen = []
+
+    def capture(cfg, out, workers=0):
+        seen.append(cfg)
+        raise ValueError("stopped before collecting")
+
+    monkeypatch.setattr(pipeline, "run_pipeline", capture)
+    base = ["pipeline", "--config", "small", "--out", str(tmp_path / "run")]
+    result = CliRunner().invoke(app, [*base, "--grasp-seeds", "3"])
+    assert result.exit_code == 2 and seen[-1].grasp_seeds == 3
+    assert replace(seen[-1], grasp_seeds=1) == PRESETS["small"]
+    result = CliRunner().invoke(app, [*base, "--grasp-seeds", "-1"])
+    assert result.exit_code == 2 and "grasp_seeds must be >= 1" in result.output

@@ -18,6 +18,7 @@ its last checkpoint, and a finished stage is skipped. Presets:
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -60,6 +61,13 @@ class PipelineConfig:
     onpolicy_steps: tuple[int, int, int] = (1500, 300, 400)
     #: Learning rate of the fine-tune.
     onpolicy_lr: float = 5e-4
+    #: Training seeds of the grasp stages (first training, on-policy rounds, fine-tunes;
+    #: candidate k trains with ``grasp_train.seed + k`` on the same first-stage data): with
+    #: more than one, the run keeps the candidate whose c2_hat ranks the held-out
+    #: hard-object states of all candidates' grasp data best (``graspability_auc_hard``,
+    #: preafford.learning.decisions.grasp_validation). Two training seeds on the same data
+    #: gave 0.760 and 0.877, and Ours followed (README, Pipeline presets). 1 in every preset.
+    grasp_seeds: int = 1
     #: Points stored per observation (training resolution).
     n_points: int = 2048
     #: CollectConfig.shapes_per_category of every collection: shape seeds 0..N-1 of each
@@ -138,6 +146,11 @@ class PipelineConfig:
                 f"PipelineConfig.shapes_per_category must be in [5, {EVAL_SHAPE_OFFSET}] (every "
                 "fifth shape is held out for validation, and evaluation draws its shapes from "
                 f"seed {EVAL_SHAPE_OFFSET} on), got {self.shapes_per_category}"
+            )
+        if self.grasp_seeds < 1:
+            raise ValueError(
+                f"PipelineConfig.grasp_seeds must be >= 1 (1: one training seed), got "
+                f"{self.grasp_seeds}"
             )
         if self.grasp_views < 1:
             raise ValueError("PipelineConfig.grasp_views must be >= 1 (1: one view per state)")
@@ -310,6 +323,41 @@ def _snapshot_policy(
         ).save(dest, meta={"pipeline": cfg.name, "stage": stage})
 
 
+#: Where a run with several grasp training seeds records its choice (read on resume).
+GRASP_SEEDS_FILE = "grasp_seeds.json"
+
+
+def _choose_grasp_seed(
+    chains: list[tuple[Path, list[Path], dict]], out: Path, progress: bool
+) -> dict:
+    """The candidate (index) whose last grasp module ranks the held-out hard-object states
+    of every candidate's grasp data best by c2_hat (``graspability_auc_hard``; ties and
+    undefined scores go to the lower index), with every candidate's score. Stored in
+    ``out/GRASP_SEEDS_FILE`` and reused while the candidates are the same."""
+    from preafford.learning import decisions
+
+    modules = [str(run / "module") for run, _, _ in chains]
+    record = out / GRASP_SEEDS_FILE
+    if record.exists():
+        stored = json.loads(record.read_text())
+        if stored.get("modules") == modules:
+            return stored
+    data = list(dict.fromkeys(d for _, ds, _ in chains for d in ds))  # first stage once
+    report = decisions.grasp_validation(data, modules, progress=progress)
+    scores = [report["models"][m]["graspability_auc_hard"] for m in modules]
+    # None (a class missing among the hard states) or NaN ranks last.
+    rank = [s if s is not None and math.isfinite(s) else -math.inf for s in scores]
+    choice = {
+        "chosen": max(range(len(modules)), key=lambda k: (rank[k], -k)),
+        "modules": modules,
+        "graspability_auc_hard": scores,
+        "states": report["states"],
+        "hard_states": report["hard_states"],
+    }
+    record.write_text(json.dumps(choice, indent=2))
+    return choice
+
+
 def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: bool = True) -> dict:
     """Run (or resume) every stage into ``out``; returns the summary written to
     ``out/pipeline.json``. The policy lands in ``out/policy``."""
@@ -347,37 +395,56 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             gcfg, out / "data" / "grasp", cfg.grasp_trials, workers=workers, progress=progress
         ),
     )
-    grasp_summary = stage(
-        "train_grasp",
-        lambda: train_grasp([out / "data" / "grasp"], out / "grasp", cfg.grasp_train, progress),
-    )
-    grasp_run = out / "grasp"
-    grasp_data = [out / "data" / "grasp"]
-    for r in range(1, cfg.rounds + 1):
-        name = "grasp_onpolicy" if r == 1 else f"grasp_onpolicy{r}"
-        prev = grasp_run
-        ocfg = replace(gcfg, proposal_model=str(prev / "module"))
-        grasp_data.append(out / "data" / name)
-        stage(
-            f"collect_{name}",
-            collect,
-            ocfg,
-            out / "data" / name,
-            cfg.onpolicy_trials,
-            # new states, not an earlier dataset's again
-            start=cfg.grasp_trials + (r - 1) * cfg.onpolicy_trials,
-            workers=workers,
-            progress=progress,
-        )
-        grasp_run = out / name
-        grasp_summary = stage(
-            f"train_{name}",
+
+    def grasp_chain(k: int) -> tuple[Path, list[Path], dict]:
+        """Candidate ``k`` of the grasp stages (see PipelineConfig.grasp_seeds): its last
+        run directory, its grasp datasets and its last training summary. Candidate 0 is
+        the one-seed run's, in the same directories."""
+        suffix = f"_seed{k}" if k else ""
+        train_seed = cfg.grasp_train.seed + k
+        run = out / f"grasp{suffix}"
+        summary = stage(
+            f"train_grasp{suffix}",
             train_grasp,
-            list(grasp_data),
-            grasp_run,
-            cfg.onpolicy_train(prev / "module"),
+            [out / "data" / "grasp"],
+            run,
+            replace(cfg.grasp_train, seed=train_seed),
             progress,
         )
+        data = [out / "data" / "grasp"]
+        for r in range(1, cfg.rounds + 1):
+            name = ("grasp_onpolicy" if r == 1 else f"grasp_onpolicy{r}") + suffix
+            prev = run
+            data.append(out / "data" / name)
+            stage(
+                f"collect_{name}",
+                collect,
+                replace(gcfg, proposal_model=str(prev / "module")),
+                out / "data" / name,
+                cfg.onpolicy_trials,
+                # new states, not an earlier dataset's again (each candidate's the same)
+                start=cfg.grasp_trials + (r - 1) * cfg.onpolicy_trials,
+                workers=workers,
+                progress=progress,
+            )
+            run = out / name
+            summary = stage(
+                f"train_{name}",
+                train_grasp,
+                list(data),
+                run,
+                replace(cfg.onpolicy_train(prev / "module"), seed=train_seed),
+                progress,
+            )
+        return run, data, summary
+
+    chains = [grasp_chain(k) for k in range(cfg.grasp_seeds)]
+    seed_choice = (
+        stage("choose_grasp_seed", _choose_grasp_seed, chains, out, progress)
+        if len(chains) > 1
+        else {}
+    )
+    grasp_run, grasp_data, grasp_summary = chains[seed_choice.get("chosen", 0)]
     stage(
         "collect_pregrasp",
         lambda: collect(
@@ -512,6 +579,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             "grasp_success_share": grasp_summary.get("success_share"),
             "push_success_share": pre_summary.get("push_success_share"),
         },
+        **({"grasp_seeds": seed_choice} if seed_choice else {}),
         "validation": {
             "grasp": grasp_summary.get("metrics"),
             "pregrasp": pre_summary.get("metrics"),
@@ -525,6 +593,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
             "seed": cfg.seed,
             "data": summary["data"],
             "validation": summary["validation"],
+            **({"grasp_seeds": seed_choice} if seed_choice else {}),
             "relay": asdict(cfg.relay),
         },
     )
