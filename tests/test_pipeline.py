@@ -24,17 +24,41 @@ def _tiny(action: str) -> TrainConfig:
     )
 
 
-def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
-    cfg = PipelineConfig(
+def _tiny_pipeline(**changes) -> PipelineConfig:
+    """Every stage at a few trials and steps: 6 grasp states, 3 on-policy ones, 3 pushes."""
+    base = dict(
         name="tiny",
         grasp_trials=6,
-        pregrasp_trials=4,
+        pregrasp_trials=3,
         grasp_train=_tiny("grasp"),
         pregrasp_train=_tiny("push"),
         onpolicy_trials=3,
         onpolicy_steps=(2, 1, 1),
-        onpolicy_rounds=2,
         n_points=256,
+    )
+    return PipelineConfig(**{**base, **changes})
+
+
+def _fake_validation(scores, calls: list | None = None):
+    """A stand-in for decisions.grasp_validation giving the models ``scores`` in order."""
+
+    def validate(data, models, progress=True):
+        if calls is not None:
+            calls.append(([str(d) for d in data], list(models)))
+        pairs = zip(models, scores, strict=True)
+        return {
+            "states": 7,
+            "hard_states": 3,
+            "models": {m: {"graspability_auc_hard": v} for m, v in pairs},
+        }
+
+    return validate
+
+
+def test_pipeline_runs_every_stage_fine_tunes_on_policy_and_resumes(tmp_path):
+    cfg = _tiny_pipeline(
+        pregrasp_trials=4,
+        onpolicy_rounds=2,
         fitted_trials=2,
         onpolicy_pushes=3,
         onpolicy_push_steps=(2, 1, 1),
@@ -245,9 +269,9 @@ def test_pipeline_cli_refuses_negative_pivot_trials_before_running(tmp_path):
     assert not out.exists()  # nothing collected
 
 
-def test_pipeline_cli_paper_success_labels_every_stage_by_the_papers_rule(tmp_path, monkeypatch):
-    """``pipeline --paper-success`` runs the preset with the paper's grasp success for the
-    grasp labels and the relay's verification alike (the config refuses a mix)."""
+def _pipeline_cli(tmp_path, monkeypatch):
+    """(configs seen, invoke(flags)): ``preafford pipeline --config small`` with the
+    flags, stopped where run_pipeline would start (each config it got is kept)."""
     from typer.testing import CliRunner
 
     import preafford.learning.pipeline as pipeline
@@ -261,8 +285,15 @@ def test_pipeline_cli_paper_success_labels_every_stage_by_the_papers_rule(tmp_pa
 
     monkeypatch.setattr(pipeline, "run_pipeline", capture)
     base = ["pipeline", "--config", "small", "--out", str(tmp_path / "run")]
+    return seen, lambda flags: CliRunner().invoke(app, [*base, *flags])
+
+
+def test_pipeline_cli_paper_success_labels_every_stage_by_the_papers_rule(tmp_path, monkeypatch):
+    """``pipeline --paper-success`` runs the preset with the paper's grasp success for the
+    grasp labels and the relay's verification alike (the config refuses a mix)."""
+    seen, invoke = _pipeline_cli(tmp_path, monkeypatch)
     for flag, rule in (([], 0.02), (["--paper-success"], None)):
-        result = CliRunner().invoke(app, [*base, *flag])
+        result = invoke(flag)
         assert result.exit_code == 2 and "stopped before collecting" in result.output
         assert seen[-1].label_max_slip == rule and seen[-1].relay.verify_max_slip == rule
         assert (
@@ -307,30 +338,9 @@ def test_pipeline_with_two_grasp_seeds_keeps_the_better_ranked_module(tmp_path, 
     from preafford.learning import decisions
     from preafford.learning.checkpoint import load_module
 
-    calls = []
-
-    def fake_validation(data, models, progress=True):
-        calls.append(([str(d) for d in data], list(models)))
-        return {
-            "states": 7,
-            "hard_states": 3,
-            "models": {
-                m: {"graspability_auc_hard": s} for m, s in zip(models, (0.5, 0.7), strict=True)
-            },
-        }
-
-    monkeypatch.setattr(decisions, "grasp_validation", fake_validation)
-    cfg = PipelineConfig(
-        name="tiny",
-        grasp_trials=6,
-        pregrasp_trials=3,
-        grasp_train=_tiny("grasp"),
-        pregrasp_train=_tiny("push"),
-        onpolicy_trials=3,
-        onpolicy_steps=(2, 1, 1),
-        n_points=256,
-        grasp_seeds=2,
-    )
+    calls: list = []
+    monkeypatch.setattr(decisions, "grasp_validation", _fake_validation((0.5, 0.7), calls))
+    cfg = _tiny_pipeline(grasp_seeds=2)
     summary = _run(cfg, tmp_path)
     out = tmp_path / "run"
     first = json.loads((out / "grasp_seed1" / "metrics.json").read_text())
@@ -377,39 +387,17 @@ def test_grasp_seed_choice_ranks_undefined_scores_last_and_ties_to_the_first(tmp
     nan = float("nan")
     for scores, chosen in (((nan, 0.6, 0.6), 1), ((None, nan, 0.2), 2), ((None,) * 3, 0)):
         (tmp_path / "grasp_seeds.json").unlink(missing_ok=True)
-
-        def fake(data, models, progress=True, scores=scores):
-            return {
-                "states": 1,
-                "hard_states": 1,
-                "models": {
-                    m: {"graspability_auc_hard": s} for m, s in zip(models, scores, strict=True)
-                },
-            }
-
-        monkeypatch.setattr(decisions, "grasp_validation", fake)
+        monkeypatch.setattr(decisions, "grasp_validation", _fake_validation(scores))
         assert _choose_grasp_seed(chains, tmp_path, False)["chosen"] == chosen
 
 
 def test_grasp_seeds_are_checked_and_the_cli_sets_them(tmp_path, monkeypatch):
-    from typer.testing import CliRunner
-
-    import preafford.learning.pipeline as pipeline
-    from preafford.cli import app
-
     with pytest.raises(ValueError, match="grasp_seeds must be >= 1"):
         replace(PRESETS["small"], grasp_seeds=0)
     assert all(p.grasp_seeds == 1 for p in PRESETS.values())
-    seen = []
-
-    def capture(cfg, out, workers=0):
-        seen.append(cfg)
-        raise ValueError("stopped before collecting")
-
-    monkeypatch.setattr(pipeline, "run_pipeline", capture)
-    base = ["pipeline", "--config", "small", "--out", str(tmp_path / "run")]
-    result = CliRunner().invoke(app, [*base, "--grasp-seeds", "3"])
+    seen, invoke = _pipeline_cli(tmp_path, monkeypatch)
+    result = invoke(["--grasp-seeds", "3"])
     assert result.exit_code == 2 and seen[-1].grasp_seeds == 3
     assert replace(seen[-1], grasp_seeds=1) == PRESETS["small"]
-    result = CliRunner().invoke(app, [*base, "--grasp-seeds", "-1"])
+    result = invoke(["--grasp-seeds", "-1"])
     assert result.exit_code == 2 and "grasp_seeds must be >= 1" in result.output
