@@ -403,15 +403,15 @@ def run_pipeline(cfg: PipelineConfig, out: Path, workers: int = 0, progress: boo
         suffix = f"_seed{k}" if k else ""
         train_seed = cfg.grasp_train.seed + k
         run = out / f"grasp{suffix}"
+        data = [out / "data" / "grasp"]
         summary = stage(
             f"train_grasp{suffix}",
             train_grasp,
-            [out / "data" / "grasp"],
+            list(data),
             run,
             replace(cfg.grasp_train, seed=train_seed),
             progress,
         )
-        data = [out / "data" / "grasp"]
         for r in range(1, cfg.rounds + 1):
             name = ("grasp_onpolicy" if r == 1 else f"grasp_onpolicy{r}") + suffix
             prev = run
