@@ -189,6 +189,7 @@ def _train_config(
     seed: int,
     device: str,
     backbone: str,
+    weight_average: float = 0.0,
 ):
     """The pipeline presets' module layout: the CPU heads with the small backbone, the
     paper's heads with the paper backbone."""
@@ -198,14 +199,19 @@ def _train_config(
     from preafford.learning.pointnet2 import PointNet2Config
 
     if backbone not in ("small", "paper"):
-        raise ValueError(f"--backbone must be small or paper, got {backbone!r}")
+        typer.echo(f"error: --backbone must be small or paper, got {backbone!r}", err=True)
+        raise typer.Exit(2)
     if backbone == "small":
         cfg = train_config(action, steps, affordance_steps, PointNet2Config.small(), batch)
     else:
         cfg = train_config(
             action, steps, affordance_steps, PointNet2Config.paper(), batch, *PAPER_HEADS
         )
-    return replace(cfg, lr=lr, seed=seed, device=device)
+    try:
+        return replace(cfg, lr=lr, seed=seed, device=device, weight_average=weight_average)
+    except ValueError as exc:  # TrainConfig's checks name the field to change
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
 
 
 #: Options shared by both training commands.
@@ -216,6 +222,12 @@ _Lr = Annotated[float, typer.Option(help="Adam learning rate.")]
 _Seed = Annotated[int, typer.Option(help="Seed.")]
 _Device = Annotated[str, typer.Option(help="cpu or cuda.")]
 _Backbone = Annotated[str, typer.Option(help="PointNet++ size: small or paper.")]
+_WeightAverageOpt = Annotated[
+    float,
+    typer.Option(
+        help="Decay of a moving average of the weights over the critic stage (0: off, e.g. 0.999)."
+    ),
+]
 
 
 def _report_training(run) -> None:
@@ -239,6 +251,7 @@ def train_grasp_cmd(
     seed: _Seed = 0,
     device: _Device = "cpu",
     backbone: _Backbone = "small",
+    weight_average: _WeightAverageOpt = 0.0,
     init: Annotated[
         str, typer.Option(help="Fine-tune: start from this grasp module's weights.")
     ] = "",
@@ -248,7 +261,9 @@ def train_grasp_cmd(
 
     from preafford.learning.train import train_grasp
 
-    cfg = _train_config("grasp", steps, affordance_steps, batch, lr, seed, device, backbone)
+    cfg = _train_config(
+        "grasp", steps, affordance_steps, batch, lr, seed, device, backbone, weight_average
+    )
     _report_training(lambda: train_grasp(data, out, replace(cfg, init=init)))
 
 
@@ -264,6 +279,7 @@ def train_pregrasp_cmd(
     seed: _Seed = 0,
     device: _Device = "cpu",
     backbone: _Backbone = "small",
+    weight_average: _WeightAverageOpt = 0.0,
     value_loss: Annotated[str, typer.Option(help="C1's loss: mse or l1 (the paper's).")] = "mse",
     unsafe_reward: Annotated[
         float, typer.Option(help="C1's target for an unsafe push (0: the paper's eq. 8).")
@@ -317,7 +333,9 @@ def train_pregrasp_cmd(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     action = PREGRASP_ACTIONS.get(kind, ("push",))[0]  # other kinds: train_pregrasp refuses
-    cfg = _train_config(action, steps, affordance_steps, batch, lr, seed, device, backbone)
+    cfg = _train_config(
+        action, steps, affordance_steps, batch, lr, seed, device, backbone, weight_average
+    )
     _report_training(
         lambda: train_pregrasp(
             data,

@@ -18,6 +18,7 @@ from preafford.learning.train import (
     Example,
     RelayConfig,
     TrainConfig,
+    _WeightAverage,
     push_penalty,
     push_reward,
     top_up_successes,
@@ -126,7 +127,8 @@ def test_a_run_from_before_a_new_config_field_resumes_at_its_old_value(grasp_run
     shutil.copytree(out, copy)
     state_file = copy / "train_state.json"
     state = json.loads(state_file.read_text())
-    del state["config"]["value_loss"]  # as written before the field existed
+    # as written before the fields existed
+    del state["config"]["value_loss"], state["config"]["weight_average"]
     state_file.write_text(json.dumps(state))
     summary = train_grasp([datasets / "grasp"], copy, tiny("grasp"), progress=False)
     assert "critic_accuracy" in summary["metrics"]
@@ -134,6 +136,66 @@ def test_a_run_from_before_a_new_config_field_resumes_at_its_old_value(grasp_run
         train_grasp([datasets / "grasp"], copy, tiny("grasp", value_loss="mse"), progress=False)
     with pytest.raises(ValueError, match="value_loss must be one of l1, mse"):
         tiny("push", value_loss="huber")
+
+
+def test_the_weight_average_follows_its_ramped_decay_and_restores_the_module():
+    net = torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.BatchNorm1d(2))
+    with torch.no_grad():
+        net[0].weight.fill_(1.0)
+    average = _WeightAverage(0.5, net.state_dict())
+    expected = torch.ones(2, 2)
+    for step, value in enumerate((3.0, 5.0, 9.0), start=1):
+        with torch.no_grad():
+            net[0].weight.fill_(value)
+        net(torch.randn(4, 2))  # a training-mode pass counts a batch-norm step
+        average.update(net, step)
+        keep = min(0.5, (1 + step) / (10 + step))  # the ramp: 0.18, 0.25, 0.31
+        expected = keep * expected + (1 - keep) * value
+    assert torch.allclose(average.values["0.weight"], expected)
+    assert average.values["1.num_batches_tracked"] == 3  # integers follow the module
+    with average.applied(net):
+        assert torch.allclose(net[0].weight, expected)
+    assert torch.equal(net[0].weight, torch.full((2, 2), 9.0))
+
+
+def test_a_weight_averaged_run_resumes_and_hands_the_average_on(
+    datasets, tmp_path, monkeypatch, grasp_run
+):
+    cfg = tiny("grasp", weight_average=0.9)
+    whole = tmp_path / "whole"
+    train_grasp([datasets / "grasp"], whole, cfg, progress=False)
+    assert not (whole / "weight_average.pt").exists()  # only the critic stage keeps one
+    # The average reaches the saved module: its backbone (frozen after the critic
+    # stage) is not the plain run's; with a decay of ~0 it is.
+    averaged = load_file(whole / "module" / "weights.safetensors")
+    plain = load_file(grasp_run[0] / "module" / "weights.safetensors")
+    backbone = [k for k in plain if k.startswith("backbone.") and plain[k].is_floating_point()]
+    assert backbone and not all(torch.allclose(averaged[k], plain[k]) for k in backbone)
+    train_grasp(
+        [datasets / "grasp"], tmp_path / "near0", tiny("grasp", weight_average=1e-9), progress=False
+    )
+    near0 = load_file(tmp_path / "near0" / "module" / "weights.safetensors")
+    assert all(torch.allclose(near0[k], plain[k], atol=1e-6) for k in backbone)
+
+    calls = {"n": 0}
+    real_step = torch.optim.Adam.step
+
+    def flaky_step(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt
+        return real_step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", flaky_step)
+    with pytest.raises(KeyboardInterrupt):
+        train_grasp([datasets / "grasp"], tmp_path / "r", cfg, progress=False)
+    assert (tmp_path / "r" / "weight_average.pt").exists()
+    monkeypatch.setattr(torch.optim.Adam, "step", real_step)
+    train_grasp([datasets / "grasp"], tmp_path / "r", cfg, progress=False)
+    resumed = load_file(tmp_path / "r" / "module" / "weights.safetensors")
+    assert all(torch.equal(resumed[k], averaged[k]) for k in averaged)
+    with pytest.raises(ValueError, match=r"weight_average must be in \[0, 1\)"):
+        tiny("grasp", weight_average=1.0)
 
 
 def test_a_head_weighted_zero_leaves_the_backbone_to_the_other(datasets, tmp_path):
@@ -361,6 +423,26 @@ def test_train_pregrasp_cli_refuses_a_proposal_floor_below_one(datasets, grasp_r
     assert result.exit_code == 2
     assert "min_proposal_pushes must be >= 1" in result.output
     assert not (tmp_path / "pre").exists()  # refused before anything is written
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--weight-average", "1.5"], "weight_average must be in [0, 1)"),
+        (["--backbone", "huge"], "--backbone must be small or paper, got 'huge'"),
+        (["--lr", "nan"], "lr must be a positive number"),
+    ],
+)
+def test_train_grasp_cli_names_a_bad_option(datasets, tmp_path, option, message):
+    from typer.testing import CliRunner
+
+    from preafford.cli import app
+
+    args = ["train", "grasp", "--data", str(datasets / "grasp"), "--out", str(tmp_path / "g")]
+    result = CliRunner().invoke(app, args + option)
+    assert result.exit_code == 2
+    assert message in result.output
+    assert not (tmp_path / "g").exists()
 
 
 def test_relay_labels_and_pregrasp_training(datasets, grasp_run, tmp_path):

@@ -44,6 +44,7 @@ import json
 import math
 import time
 from collections.abc import Callable
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -208,7 +209,10 @@ VALUE_LOSSES = {
 }
 #: TrainConfig fields added after runs were written, at the value those runs used: a run
 #: whose stored config lacks one resumes as if it had been set so.
-TRAIN_ADDED_DEFAULTS = {"value_loss": "l1"}
+#: The critic stage's weight average beside its checkpoint (torch tensors only).
+AVERAGE_FILE = "weight_average.pt"
+
+TRAIN_ADDED_DEFAULTS = {"value_loss": "l1", "weight_average": 0.0}
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,13 @@ class TrainConfig:
     #: chance of success is below one half (all of them, with relay labels), so C1 came
     #: out flat; the squared error fits the mean, the expected gain C1 is ranked by.
     value_loss: str = "l1"
+    #: Decay of an exponential moving average of the weights over the critic + proposal
+    #: stage (Polyak averaging; 0: off). Validation scores the averaged weights and the
+    #: stage hands them on to the head stages, so the module does not carry the noise of
+    #: its last batches (the grasp module's ``graspability_auc_hard`` swung by up to 0.13
+    #: between checkpoints 500 steps apart). The decay ramps up as (1 + t) / (10 + t) at
+    #: step t, so neither a fresh initialisation nor a fine-tune's ``init`` dominates.
+    weight_average: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.module, dict):
@@ -282,6 +293,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
         if not 0.0 < self.target_success_share < 1.0:
             raise ValueError("TrainConfig.target_success_share must be in (0, 1)")
+        if not 0.0 <= self.weight_average < 1.0:
+            raise ValueError(
+                "TrainConfig.weight_average must be in [0, 1) (0: off; e.g. 0.999), "
+                f"got {self.weight_average}"
+            )
         if self.value_loss not in VALUE_LOSSES:
             raise ValueError(
                 f"TrainConfig.value_loss must be one of {', '.join(VALUE_LOSSES)}, "
@@ -432,6 +448,37 @@ def _rows(examples: list[Example], idx: np.ndarray):
 # ---------------------------------------------------------------------------- training
 
 
+class _WeightAverage:
+    """An exponential moving average of a module's weights (``TrainConfig.weight_average``):
+    floating-point parameters and buffers are averaged, integer buffers (batch-norm step
+    counts) follow the module."""
+
+    def __init__(self, decay: float, values: dict[str, Tensor]) -> None:
+        self.decay = decay
+        self.values = {k: v.detach().clone() for k, v in values.items()}
+
+    @torch.no_grad()
+    def update(self, module: Module, step: int) -> None:
+        """Fold in the weights after ``step`` (1-based) optimiser steps."""
+        keep = min(self.decay, (1.0 + step) / (10.0 + step))
+        for name, value in module.state_dict().items():
+            avg = self.values[name]
+            if avg.is_floating_point():
+                avg.lerp_(value, 1.0 - keep)
+            else:
+                avg.copy_(value)
+
+    @contextmanager
+    def applied(self, module: Module):
+        """The module holds the averaged weights inside the block, its own after it."""
+        own = {k: v.detach().clone() for k, v in module.state_dict().items()}
+        module.load_state_dict(self.values)
+        try:
+            yield module
+        finally:
+            module.load_state_dict(own)
+
+
 class _Run:
     """Shared loop machinery: optimiser, checkpoints, resume."""
 
@@ -459,7 +506,11 @@ class _Run:
                     f"{cfg.module.to_dict()} this run trains; start from a module of this layout"
                 )
             self.module.load_state_dict(start.state_dict())
+        #: The critic stage's weight average (None when off or after that stage).
+        self.average: _WeightAverage | None = None
         self._resume()
+        if cfg.weight_average and self.state["stage"] == "critic" and self.average is None:
+            self.average = _WeightAverage(cfg.weight_average, self.module.state_dict())
 
     @property
     def ckpt(self) -> Path:
@@ -494,6 +545,10 @@ class _Run:
         self.saved_generators = state.get("generators")
         opt = self.out / "optimizer.pt"
         self.opt_state = torch.load(opt, weights_only=True) if opt.exists() else None
+        average = self.out / AVERAGE_FILE
+        if self.cfg.weight_average and self.state["stage"] == "critic" and average.exists():
+            values = torch.load(average, weights_only=True, map_location=self.device)
+            self.average = _WeightAverage(self.cfg.weight_average, values)
 
     def bind_generators(self) -> tuple[np.random.Generator, torch.Generator]:
         """The run's numpy (batches, affordance points) and torch (proposal noise)
@@ -516,6 +571,8 @@ class _Run:
         )
         if optimizer is not None:
             torch.save(optimizer.state_dict(), self.out / "optimizer.pt")
+        if self.average is not None:
+            torch.save(self.average.values, self.out / AVERAGE_FILE)
         record = {
             "config": json.loads(json.dumps(self.cfg.to_dict())),
             "trials": self.meta.get("trials"),
@@ -720,20 +777,27 @@ def train_module(
                 loss.backward()
                 opt.step()
             run.state["step"] += 1
+            if run.average is not None:
+                run.average.update(module, run.state["step"])
             bar.update(1)
             bar.set_postfix(
                 critic=f"{loss_c.item():.3f}", proposal=f"{loss_p.item():.3f}", refresh=False
             )
             step = run.state["step"]
             if val is not None and (step % cfg.validate_every == 0 or step == cfg.critic_steps):
-                metrics = validate(module, val, val_ex, dev)
+                with run.average.applied(module) if run.average else nullcontext():
+                    metrics = validate(module, val, val_ex, dev)
                 run.state["history"].append({"step": step, **metrics})
                 module.train()
             if step % cfg.checkpoint_every == 0 or step == cfg.critic_steps:
                 run.save(opt)
         bar.close()
+        if run.average is not None:  # the head stages build on the averaged weights
+            module.load_state_dict(run.average.values)
+            run.average = None
         run.state.update(stage="proposal", step=0)
         run.save(None)
+        (run.out / AVERAGE_FILE).unlink(missing_ok=True)
 
     if run.state["stage"] == "proposal":
 
