@@ -393,6 +393,13 @@ def pipeline(
             "(the CPU presets also use the shipped model's 2 cm origin-shift check)."
         ),
     ] = False,
+    weight_average: Annotated[
+        float | None,
+        typer.Option(
+            help="Every module's critic stage keeps a moving average of its weights with "
+            "this decay (0: off; default: the preset's, off)."
+        ),
+    ] = None,
 ) -> None:
     """Collect, train both modules with relay, and write a policy to OUT/policy."""
     import shutil
@@ -412,6 +419,12 @@ def pipeline(
             cfg = replace(cfg, shapes_per_category=shapes_per_category)
         if grasp_seeds:  # several training seeds of the grasp stages (1 in every preset)
             cfg = replace(cfg, grasp_seeds=grasp_seeds)
+        if weight_average is not None:  # both modules' trainings and their fine-tunes
+            cfg = replace(
+                cfg,
+                grasp_train=replace(cfg.grasp_train, weight_average=weight_average),
+                pregrasp_train=replace(cfg.pregrasp_train, weight_average=weight_average),
+            )
         if paper_success:  # the paper's grasp success labels every stage (paper preset's)
             cfg = replace(cfg, label_max_slip=None, relay=replace(cfg.relay, verify_max_slip=None))
         summary = run_pipeline(cfg, out, workers=workers)

@@ -301,6 +301,22 @@ def test_pipeline_cli_paper_success_labels_every_stage_by_the_papers_rule(tmp_pa
         )
 
 
+def test_pipeline_cli_weight_average_reaches_both_modules_and_their_fine_tunes(
+    tmp_path, monkeypatch
+):
+    seen, invoke = _pipeline_cli(tmp_path, monkeypatch)
+    assert "stopped before collecting" in invoke([]).output
+    assert seen[-1] == PRESETS["small"]
+    assert PRESETS["small"].grasp_train.weight_average == 0.0  # off in the presets
+    assert "stopped before collecting" in invoke(["--weight-average", "0.999"]).output
+    cfg = seen[-1]
+    assert cfg.grasp_train.weight_average == cfg.pregrasp_train.weight_average == 0.999
+    assert cfg.onpolicy_train(tmp_path / "g").weight_average == 0.999
+    result = invoke(["--weight-average", "1"])
+    assert result.exit_code == 2 and "weight_average must be in [0, 1)" in result.output
+    assert len(seen) == 2  # refused before the pipeline was called
+
+
 def test_pipeline_cli_shapes_per_category_reaches_every_collection(tmp_path, monkeypatch):
     """``pipeline --shapes-per-category N`` draws every stage's objects from N shapes per
     category; the config refuses a count that would leave no held-out shape or reach the
