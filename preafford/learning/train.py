@@ -207,11 +207,10 @@ VALUE_LOSSES = {
     "l1": lambda raw, y: (raw - y).abs().mean(),
     "mse": lambda raw, y: ((raw - y) ** 2).mean(),
 }
-#: TrainConfig fields added after runs were written, at the value those runs used: a run
-#: whose stored config lacks one resumes as if it had been set so.
 #: The critic stage's weight average beside its checkpoint (torch tensors only).
 AVERAGE_FILE = "weight_average.pt"
-
+#: TrainConfig fields added after runs were written, at the value those runs used: a run
+#: whose stored config lacks one resumes as if it had been set so.
 TRAIN_ADDED_DEFAULTS = {"value_loss": "l1", "weight_average": 0.0}
 
 
@@ -267,6 +266,8 @@ class TrainConfig:
     #: its last batches (the grasp module's ``graspability_auc_hard`` swung by up to 0.13
     #: between checkpoints 500 steps apart). The decay ramps up as (1 + t) / (10 + t) at
     #: step t, so neither a fresh initialisation nor a fine-tune's ``init`` dominates.
+    #: Off in every preset: measured, it did not narrow that spread (README, Measured and
+    #: not adopted).
     weight_average: float = 0.0
 
     def __post_init__(self) -> None:
