@@ -84,7 +84,9 @@ def test_training_is_deterministic_given_a_seed(datasets, tmp_path, grasp_run):
     assert a == b
 
 
-def test_an_interrupted_run_resumes_from_its_checkpoint(datasets, tmp_path, monkeypatch, grasp_run):
+def _interrupted_grasp_run(datasets, out, cfg: TrainConfig, monkeypatch) -> None:
+    """Train the grasp module until its fifth optimiser step raises KeyboardInterrupt
+    (after the checkpoint of step 3), then let Adam step normally again."""
     calls = {"n": 0}
     real_step = torch.optim.Adam.step
 
@@ -94,12 +96,16 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(datasets, tmp_path, monk
             raise KeyboardInterrupt
         return real_step(self, *a, **k)
 
-    monkeypatch.setattr(torch.optim.Adam, "step", flaky_step)
-    with pytest.raises(KeyboardInterrupt):
-        train_grasp([datasets / "grasp"], tmp_path / "r", tiny("grasp"), progress=False)
+    with monkeypatch.context() as patch:
+        patch.setattr(torch.optim.Adam, "step", flaky_step)
+        with pytest.raises(KeyboardInterrupt):
+            train_grasp([datasets / "grasp"], out, cfg, progress=False)
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint(datasets, tmp_path, monkeypatch, grasp_run):
+    _interrupted_grasp_run(datasets, tmp_path / "r", tiny("grasp"), monkeypatch)
     saved = json.loads((tmp_path / "r" / "train_state.json").read_text())["state"]
     assert saved["stage"] == "critic" and saved["step"] == 3
-    monkeypatch.setattr(torch.optim.Adam, "step", real_step)
     summary = train_grasp([datasets / "grasp"], tmp_path / "r", tiny("grasp"), progress=False)
     assert json.loads((tmp_path / "r" / "train_state.json").read_text())["state"]["stage"] == "done"
     assert "critic_accuracy" in summary["metrics"]
@@ -177,20 +183,8 @@ def test_a_weight_averaged_run_resumes_and_hands_the_average_on(
     near0 = load_file(tmp_path / "near0" / "module" / "weights.safetensors")
     assert all(torch.allclose(near0[k], plain[k], atol=1e-6) for k in backbone)
 
-    calls = {"n": 0}
-    real_step = torch.optim.Adam.step
-
-    def flaky_step(self, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 5:
-            raise KeyboardInterrupt
-        return real_step(self, *a, **k)
-
-    monkeypatch.setattr(torch.optim.Adam, "step", flaky_step)
-    with pytest.raises(KeyboardInterrupt):
-        train_grasp([datasets / "grasp"], tmp_path / "r", cfg, progress=False)
+    _interrupted_grasp_run(datasets, tmp_path / "r", cfg, monkeypatch)
     assert (tmp_path / "r" / "weight_average.pt").exists()
-    monkeypatch.setattr(torch.optim.Adam, "step", real_step)
     train_grasp([datasets / "grasp"], tmp_path / "r", cfg, progress=False)
     resumed = load_file(tmp_path / "r" / "module" / "weights.safetensors")
     assert all(torch.equal(resumed[k], averaged[k]) for k in averaged)
