@@ -201,6 +201,11 @@ class PolicyConfig:
     #: lands less than this inside the support seen around it
     #: (preafford.sim.screen.SUPPORT_MARGIN, where its calibration is written down).
     fall_margin: float = SUPPORT_MARGIN
+    #: The fall margin grows by this much (m) per metre of the push's length (0: a fixed
+    #: margin). The closed loop's falls are long pushes passed at the margin that turn the
+    #: object on its way (replayed: 0.15-0.30 m pushes passed 0.02-0.06 m inside, the
+    #: object turning 1.2-3.1 rad); a short push moves it about as its centroid is carried.
+    fall_margin_growth: float = 0.0
     #: The screen also passes over pushes that carry the object off the support at its own
     #: level into a pit seen beside it (a slot narrower objects drop into; the hazard
     #: "drops", preafford.sim.screen.drop_beyond; not in the paper).
@@ -292,6 +297,11 @@ class PolicyConfig:
                     f"PolicyConfig.{name} must be a distance in metres in [{low}, {hi}], "
                     f"got {value}"
                 )
+        if not (math.isfinite(self.fall_margin_growth) and 0.0 <= self.fall_margin_growth <= 1.0):
+            raise ValueError(
+                "PolicyConfig.fall_margin_growth must be in [0, 1] (metres of margin per "
+                f"metre of push; e.g. 0.1), got {self.fall_margin_growth}"
+            )
         if self.pivot_rule not in PIVOT_RULES:
             raise ValueError(
                 f"PolicyConfig.pivot_rule must be one of {PIVOT_RULES}, got {self.pivot_rule!r}"
@@ -955,6 +965,7 @@ class PreAffordPolicy:
             contact,
             displacement,
             support_margin=self.config.fall_margin,
+            support_margin_growth=self.config.fall_margin_growth,
             drop_check=self.config.drop_screen,
             jam_check=self.config.jam_screen,
             drop_margin=self.config.drop_margin,

@@ -9,7 +9,13 @@ from test_sim import resting, slab, tilt_deg
 
 from preafford.geometry import make_scene
 from preafford.sim import Push, observe, push
-from preafford.sim.screen import HAZARDS, probe_pushes, push_hazard, stranded
+from preafford.sim.screen import (
+    HAZARDS,
+    SUPPORT_MARGIN,
+    probe_pushes,
+    push_hazard,
+    stranded,
+)
 
 
 def _rear_push(scene, obj, state, direction, length):
@@ -84,6 +90,31 @@ def test_the_fall_margin_moves_the_verdict_on_the_same_push(edge):
         PolicyConfig(fall_margin=float("nan"))
     with pytest.raises(ValueError, match="fall_margin must be a distance in metres"):
         PolicyConfig(fall_margin=5.0)
+
+
+def test_a_growing_fall_margin_stops_long_pushes_to_the_brink_not_short_ones(edge):
+    """The margin grows with the push's length (PolicyConfig.fall_margin_growth, through
+    the policy's own screen): the brink push above becomes a fall at a growth that gives
+    it a margin 0.01 m wider than where it leaves the centre, while a third of that push
+    from the same state stays clear."""
+    from preafford.policy import PolicyConfig, PreAffordPolicy
+
+    obj = slab(2)
+    x_edge = edge.feature("edge").entry[0]
+    state = resting(obj, x=x_edge - obj.extents[0] / 2 - 0.03)
+    obs = observe(edge, obj, state, 0)
+    inside = 0.2 * obj.extents[0]  # where the brink push leaves the centre
+    length = 0.03 + 0.3 * obj.extents[0]
+    growth = (inside + 0.01 - SUPPORT_MARGIN) / length
+    policy = PreAffordPolicy.load(config=PolicyConfig(fall_margin_growth=growth))
+    for push_length, verdict in ((length, "falls"), (length / 3, "")):
+        action = _rear_push(edge, obj, state, (1, 0), push_length)
+        args = (obs.points, obs.is_object, action.contact, action.displacement)
+        assert push_hazard(*args) == ""
+        assert push_hazard(*args, support_margin_growth=growth) == verdict
+        assert policy.push_hazard(obs, action.contact, action.displacement) == verdict
+    with pytest.raises(ValueError, match="fall_margin_growth must be in"):
+        PolicyConfig(fall_margin_growth=-0.1)
 
 
 @pytest.fixture(scope="module")

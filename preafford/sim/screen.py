@@ -449,10 +449,13 @@ def push_hazard(
     drop_margin: float = DROP_MARGIN,
     camera: np.ndarray | None = None,
     jam_margin: float = 0.0,
+    support_margin_growth: float = 0.0,
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
-    land (see SUPPORT_MARGIN), ``drop_margin`` (m) how far short of a pit's lip it must
+    land (see SUPPORT_MARGIN), plus ``support_margin_growth`` (m per m) times the push's
+    length (a longer push turns the object further from where its centroid is carried),
+    ``drop_margin`` (m) how far short of a pit's lip it must
     stay (DROP_MARGIN), ``jam_margin`` (m) how far from a wall's face the carried object
     must end when the push brings it closer (:func:`wall_clearance`; 0: it may end
     touching it); ``drop_check`` / ``jam_check`` False skip ``"drops"`` / ``"jams"``;
@@ -469,9 +472,8 @@ def push_hazard(
     centre = obj[:, :2].mean(axis=0)
     target = centre + u[:2] * length
     bottom = float(obj[:, 2].min())
-    if len(scene) and beyond_support(scene, bottom, centre, target, support_margin) > (
-        -support_margin
-    ):
+    margin = support_margin + support_margin_growth * length
+    if len(scene) and beyond_support(scene, bottom, centre, target, margin) > -margin:
         return "falls"
     if drop_check and len(scene):
         if drop_beyond(scene, obj, u, length, drop_margin, camera) > -drop_margin:
