@@ -507,20 +507,28 @@ class _Run:
                     f"{cfg.module.to_dict()} this run trains; start from a module of this layout"
                 )
             self.module.load_state_dict(start.state_dict())
-        #: The critic stage's weight average (None when off or after that stage).
+        resumed = self._resume()
+        #: The critic stage's weight average (None when off or after that stage): a
+        #: resumed run goes on with the one saved beside its checkpoint.
         self.average: _WeightAverage | None = None
-        self._resume()
-        if cfg.weight_average and self.state["stage"] == "critic" and self.average is None:
-            self.average = _WeightAverage(cfg.weight_average, self.module.state_dict())
+        if cfg.weight_average and self.state["stage"] == "critic":
+            saved = self.out / AVERAGE_FILE
+            values = (
+                torch.load(saved, weights_only=True, map_location=self.device)
+                if resumed and saved.exists()
+                else self.module.state_dict()
+            )
+            self.average = _WeightAverage(cfg.weight_average, values)
 
     @property
     def ckpt(self) -> Path:
         return self.out / "module"
 
-    def _resume(self) -> None:
+    def _resume(self) -> bool:
+        """Load the checkpoint's weights and state, if there is one (returns whether)."""
         state_file = self.out / "train_state.json"
         if not state_file.exists():
-            return
+            return False
         state = json.loads(state_file.read_text())
         stored = {**TRAIN_ADDED_DEFAULTS, **state.get("config", {})}
         if stored != json.loads(json.dumps(self.cfg.to_dict())):
@@ -546,10 +554,7 @@ class _Run:
         self.saved_generators = state.get("generators")
         opt = self.out / "optimizer.pt"
         self.opt_state = torch.load(opt, weights_only=True) if opt.exists() else None
-        average = self.out / AVERAGE_FILE
-        if self.cfg.weight_average and self.state["stage"] == "critic" and average.exists():
-            values = torch.load(average, weights_only=True, map_location=self.device)
-            self.average = _WeightAverage(self.cfg.weight_average, values)
+        return True
 
     def bind_generators(self) -> tuple[np.random.Generator, torch.Generator]:
         """The run's numpy (batches, affordance points) and torch (proposal noise)
