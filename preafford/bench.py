@@ -87,6 +87,26 @@ def bench_collect(trials: int = 40) -> dict:
     return out
 
 
+def _screen_times(policy, obs, repeats: int) -> tuple[float, float]:
+    """Median seconds to screen one of P1's proposals on ``obs``, with the straight carry
+    alone and with the turn check (preafford.sim.push_model) as well."""
+    from preafford.sim.screen import push_hazard
+
+    pushes = policy.choose_pushes(obs, policy.affordance_maps(obs))[:repeats]
+    if not pushes:
+        return math.nan, math.nan
+    times = []
+    for turn in (None, policy.config.fall_margin):
+        it = iter(pushes * 2)
+
+        def one() -> None:
+            q = next(it)
+            push_hazard(obs.points, obs.is_object, q.contact, q.displacement, turn_margin=turn)
+
+        times.append(_median_time(one, max(1, len(pushes) - 1)))
+    return times[0], times[1]
+
+
 def bench_infer(model: str | None = None, repeats: int = 10, threads: int = 0) -> dict:
     """Seconds for the A1 + A2 heatmaps of one 4096-point observation (hierarchy and both
     backbones included), for a full plan() and for one closed-loop step's
@@ -114,10 +134,13 @@ def bench_infer(model: str | None = None, repeats: int = 10, threads: int = 0) -
     plan = _median_time(lambda: policy.plan(next(it)), repeats)
     seeds = iter(range(repeats + 1))
     step = _median_time(lambda: policy.observe_and_plan(scene, obj, state, next(seeds)), repeats)
+    screen, turned = _screen_times(policy, observations[0], repeats)
     return {
         "heatmaps_s": heat,
         "plan_s": plan,
         "step_s": step,
+        "screen_push_s": screen,
+        "screen_push_turn_s": turned,
         "views": policy.config.views,
         "n_points": policy.config.n_points,
         "threads": torch.get_num_threads(),

@@ -206,6 +206,12 @@ class PolicyConfig:
     #: object on its way (replayed: 0.15-0.30 m pushes passed 0.02-0.06 m inside, the
     #: object turning 1.2-3.1 rad); a short push moves it about as its centroid is carried.
     fall_margin_growth: float = 0.0
+    #: A second fall check (m; None: off; not in the paper): a push also "falls" when the
+    #: object's centroid, carried by the quasi-static push model that turns it as well as
+    #: shifting it (preafford.sim.push_model), lands less than this inside the seen
+    #: support. The straight carry above misses the turn of an off-centre push, which
+    #: carries the centroid sideways, off an edge the push runs along.
+    turn_fall_margin: float | None = None
     #: The screen also passes over pushes that carry the object off the support at its own
     #: level into a pit seen beside it (a slot narrower objects drop into; the hazard
     #: "drops", preafford.sim.screen.drop_beyond; not in the paper).
@@ -301,6 +307,13 @@ class PolicyConfig:
             raise ValueError(
                 "PolicyConfig.fall_margin_growth must be in [0, 1] (metres of margin per "
                 f"metre of push; e.g. 0.1), got {self.fall_margin_growth}"
+            )
+        if self.turn_fall_margin is not None and not (
+            math.isfinite(self.turn_fall_margin) and lo <= self.turn_fall_margin <= hi
+        ):
+            raise ValueError(
+                f"PolicyConfig.turn_fall_margin must be None (off) or a distance in metres in "
+                f"[{lo}, {hi}], got {self.turn_fall_margin}"
             )
         if self.pivot_rule not in PIVOT_RULES:
             raise ValueError(
@@ -966,6 +979,7 @@ class PreAffordPolicy:
             displacement,
             support_margin=self.config.fall_margin,
             support_margin_growth=self.config.fall_margin_growth,
+            turn_margin=self.config.turn_fall_margin,
             drop_check=self.config.drop_screen,
             jam_check=self.config.jam_screen,
             drop_margin=self.config.drop_margin,

@@ -534,3 +534,5 @@ def test_bench_infer_reports_heatmaps_plan_and_loop_step(policy, tmp_path):
     assert out["views"] == policy.config.views
     # A plan computes the heatmaps and more; a loop step renders and plans >= 1 view.
     assert 0 < out["heatmaps_s"] < out["plan_s"] and out["step_s"] > 0
+    # Screening one push, with and without the turn check, is a small part of a plan.
+    assert 0 < out["screen_push_s"] < out["plan_s"] and 0 < out["screen_push_turn_s"]

@@ -117,6 +117,34 @@ def test_a_growing_fall_margin_stops_long_pushes_to_the_brink_not_short_ones(edg
         PolicyConfig(fall_margin_growth=-0.1)
 
 
+@pytest.mark.parametrize("seed", [0, 2])
+def test_the_turn_check_calls_a_push_along_the_edge_that_turns_the_slab_off_a_fall(edge, seed):
+    """A slab at the brink pushed along the edge near its inner end turns, and its
+    centroid drifts over the edge: the straight carry passes the push, the turn check
+    (PolicyConfig.turn_fall_margin, through the policy's own screen) calls it a fall, and
+    in the simulator the slab falls. The same push through its centre stays clear and
+    the slab stays on the table."""
+    from preafford.policy import PolicyConfig, PreAffordPolicy
+
+    obj = slab(seed)
+    x_edge = edge.feature("edge").entry[0]
+    state = resting(obj, x=x_edge - 0.03)
+    obs = observe(edge, obj, state, 0)
+    policy = PreAffordPolicy.load(config=PolicyConfig(turn_fall_margin=SUPPORT_MARGIN))
+    c = np.asarray(state.position)
+    for along, length, verdict in ((-0.85, 0.20, "falls"), (0.0, 0.15, "")):
+        contact = (c[0] + along * obj.extents[0] / 2, c[1] - obj.extents[1] / 2, c[2])
+        action = Push(contact, (0.0, length))
+        args = (obs.points, obs.is_object, action.contact, action.displacement)
+        assert push_hazard(*args) == ""
+        assert push_hazard(*args, turn_margin=SUPPORT_MARGIN) == verdict
+        assert policy.push_hazard(obs, action.contact, action.displacement) == verdict
+        _, out = push(edge, obj, state, action)
+        assert out.flags.fell_off == bool(verdict)
+    with pytest.raises(ValueError, match="turn_fall_margin must be None"):
+        PolicyConfig(turn_fall_margin=float("inf"))
+
+
 @pytest.fixture(scope="module")
 def wall():
     return make_scene("wall", seed=0, yaw=0.0)

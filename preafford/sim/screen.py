@@ -15,7 +15,9 @@ things seen in the points make it unsafe, and each is checked:
   SUPPORT_MARGIN inside the support seen around it (the 2-D convex hull of the observed
   scene points near the object's height, holding a disc of that radius around where
   the centroid rests: it rests there, on support the object hides): pushed past an
-  edge, the object tips off.
+  edge, the object tips off. With a ``turn_margin`` the centroid is also carried by
+  the quasi-static push model (:mod:`preafford.sim.push_model`), which turns the object
+  as well: an off-centre push along an edge carries it sideways, over the edge.
 - ``"drops"`` (``drop_check``): a pit is seen beside the object (scene points more than
   LEVEL_DROP but less than SUPPORT_DROP below its lowest point: a slot's floor and
   walls, not the floor past a table's edge), and on the way the carried centroid comes
@@ -57,6 +59,7 @@ from scipy.spatial.transform import Rotation
 from preafford.config import DEFAULT_SIM, GripperConfig, SimConfig
 from preafford.sim.gripper import swept_columns, swept_hits
 from preafford.sim.primitives import fingers_down, pivot_start, push_start
+from preafford.sim.push_model import push_motion
 
 #: Support for the carried object is looked for among scene points within this horizontal
 #: radius (m) of where it starts or of where it is carried: farther surfaces say nothing
@@ -450,6 +453,7 @@ def push_hazard(
     camera: np.ndarray | None = None,
     jam_margin: float = 0.0,
     support_margin_growth: float = 0.0,
+    turn_margin: float | None = None,
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push, or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
@@ -460,7 +464,10 @@ def push_hazard(
     must end when the push brings it closer (:func:`wall_clearance`; 0: it may end
     touching it); ``drop_check`` / ``jam_check`` False skip ``"drops"`` / ``"jams"``;
     ``camera`` (the observing camera's position) lets the drop check tell empty space the
-    camera saw through from hidden support (:func:`drop_beyond`)."""
+    camera saw through from hidden support (:func:`drop_beyond`). With ``turn_margin``
+    (m) a push also "falls" when the centroid of the object's points carried by the
+    quasi-static push model (:func:`preafford.sim.push_model.push_motion`: turned as well
+    as shifted) lands less than that inside the seen support."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
@@ -475,6 +482,10 @@ def push_hazard(
     margin = support_margin + support_margin_growth * length
     if len(scene) and beyond_support(scene, bottom, centre, target, margin) > -margin:
         return "falls"
+    if turn_margin is not None and len(scene):
+        turned = push_motion(obj, c, displacement, cfg).apply(obj[:, :2]).mean(axis=0)
+        if beyond_support(scene, bottom, centre, turned, turn_margin) > -turn_margin:
+            return "falls"
     if drop_check and len(scene):
         if drop_beyond(scene, obj, u, length, drop_margin, camera) > -drop_margin:
             return "drops"
