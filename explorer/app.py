@@ -19,7 +19,9 @@ Scene nodes (all under the server's shared scene):
 ``/selection/*``       the contact point; above it, in a horizontal "push plane" clear
                        of the object, the P1 proposals (arrows coloured by C1), the push
                        arrow and its drag handle (transform controls restricted to the
-                       horizontal plane, so it is never inside the object)
+                       horizontal plane, so it is never inside the object);
+                       ``/selection/predicted`` the observed object points where the
+                       quasi-static push model (the screen's turn check) carries them
 =====================  ==============================================================
 
 Callbacks are plain ``def`` functions registered with decorators next to their widgets;
@@ -85,6 +87,8 @@ CHOSEN_GRASP_COLOR = (255, 40, 200)
 STEM_THICKNESS = 0.001
 #: Colours (RGB 0-255).
 PUSH_COLOR = (255, 120, 0)
+#: The object points carried by the push model: the push arrow's colour, paler.
+PREDICTED_COLOR = (255, 200, 140)
 CONTACT_COLOR = (255, 40, 40)
 STEM_COLOR = (150, 150, 150)
 PALM_COLOR = (90, 90, 100)
@@ -418,7 +422,7 @@ class ExplorerApp:
         if sel is None or view.terminal or view.mode != "live" or view.obs is None:
             for node in (self.contact, self.handle):
                 node.visible = False
-            for name in ("proposals", "push", "stem", "tip"):
+            for name in ("proposals", "push", "stem", "tip", "predicted"):
                 self._hide(name)
             return
         p = np.asarray(sel.point, np.float64)
@@ -443,12 +447,31 @@ class ExplorerApp:
         vec = view.push_vector
         if vec is None:
             self.handle.visible = False
-            self._hide("push")
-            self._hide("tip")
+            for name in ("push", "tip", "predicted"):
+                self._hide(name)
             return
+        self._draw_prediction(view)
         self._draw_push_arrow(p, vec)
         self.handle.position = (p[0] + vec[0], p[1] + vec[1], self._plane_z)
         self.handle.visible = True
+
+    def _draw_prediction(self, view: WorldView) -> None:
+        """The observed object points where the push model carries them (their heights
+        kept, lifted like the cloud so the table does not hide them)."""
+        motion, obs = view.push_prediction, view.obs
+        if motion is None or obs is None:
+            self._hide("predicted")
+            return
+        held = obs.points[obs.is_object].astype(np.float64)
+        carried = np.column_stack([motion.apply(held[:, :2]), held[:, 2] + CLOUD_LIFT])
+        self._nodes["predicted"] = self.server.scene.add_point_cloud(
+            "/selection/predicted",
+            carried.astype(np.float32),
+            PREDICTED_COLOR,
+            point_size=ENV_POINT_SIZE,
+            point_shape="circle",
+            precision="float32",
+        )
 
     def _segments(self, name: str, points: np.ndarray, color: tuple[int, int, int]) -> None:
         self._nodes[name] = self.server.scene.add_line_segments(
@@ -790,6 +813,14 @@ class ExplorerApp:
                 text += f"\n\n**screen: unsafe**: {HAZARD_TEXT[view.push_hazard]}"
             elif view.push_hazard == "":
                 text += "\n\nscreen: clear"
+            motion = view.push_prediction
+            if motion is not None:
+                turn = math.degrees(motion.turn)
+                moved = float(np.hypot(*motion.shift))
+                text += (
+                    f"\n\npush model: the object turns {turn:+.0f} deg and its centre "
+                    f"moves {moved:.3f} m (pale points)"
+                )
         return text
 
     @staticmethod

@@ -46,6 +46,7 @@ from preafford.policy import (
 from preafford.record import RecordingError, Session, SessionRecorder
 from preafford.sim import Grasp, GraspOutcome, ObjectState, Push, PushOutcome, grasp, place, push
 from preafford.sim.camera import Observation
+from preafford.sim.push_model import PushMotion, push_motion
 from preafford.sim.state import finite_vector
 
 __all__ = [
@@ -182,6 +183,9 @@ class WorldView:
     #: What the observation shows would make the current push unsafe (one of
     #: preafford.sim.screen.HAZARDS), "" for none, None with no push or no observation.
     push_hazard: str | None
+    #: Where the quasi-static push model (preafford.sim.push_model, the screen's turn check)
+    #: carries the object for the current push, None with no push or no observation.
+    push_prediction: PushMotion | None
     terminal: str
     history: tuple[HistoryEntry, ...]
     recording: Path | None
@@ -870,9 +874,11 @@ class Controller:
                 f"after step {s.index}: {s.type} ({s.source})" for s in self._session.steps
             )
             browse = BrowseInfo(self._session.path, labels, self._browse_position)
-        hazard = None
+        hazard = prediction = None
         if self._selection is not None and self._push_vector is not None and top.obs is not None:
             hazard = self.policy.push_hazard(top.obs, self._selection.point, self._push_vector)
+            held = top.obs.points[top.obs.is_object]
+            prediction = push_motion(held, self._selection.point, self._push_vector)
         return WorldView(
             version=self._version,
             world_id=self._world_id,
@@ -895,6 +901,7 @@ class Controller:
             push_vector=self._push_vector,
             push_source=self._push_source,
             push_hazard=hazard,
+            push_prediction=prediction,
             terminal=top.terminal,
             history=tuple(copy.copy(self._history)),
             recording=self._recorder.path if self._recorder is not None else None,

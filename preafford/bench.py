@@ -88,20 +88,24 @@ def bench_collect(trials: int = 40) -> dict:
 
 
 def _screen_times(policy, obs, repeats: int) -> tuple[float, float]:
-    """Median seconds to screen one of P1's proposals on ``obs``, with the straight carry
-    alone and with the turn check (preafford.sim.push_model) as well."""
-    from preafford.sim.screen import push_hazard
-
+    """Median seconds for the policy's screen of one of P1's proposals on ``obs``, without
+    the turn check (preafford.sim.push_model) and with it (at the policy's margin, or the
+    fall margin where the policy has it off)."""
     pushes = policy.choose_pushes(obs, policy.affordance_maps(obs))[:repeats]
     if not pushes:
         return math.nan, math.nan
+    turn = policy.config.turn_fall_margin
+    turn = policy.config.fall_margin if turn is None else turn
     times = []
-    for turn in (None, policy.config.fall_margin):
-        it = iter(pushes * 2)
+    for screen in (
+        policy.with_config(turn_fall_margin=None),
+        policy.with_config(turn_fall_margin=turn),
+    ):
+        proposals = iter(pushes * 2)
 
-        def one() -> None:
-            q = next(it)
-            push_hazard(obs.points, obs.is_object, q.contact, q.displacement, turn_margin=turn)
+        def one(screen=screen, proposals=proposals) -> None:
+            q = next(proposals)
+            screen.push_hazard(obs, q.contact, q.displacement)
 
         times.append(_median_time(one, max(1, len(pushes) - 1)))
     return times[0], times[1]

@@ -403,7 +403,20 @@ def test_the_app_draws_clicks_and_pushes_and_reports_errors(ctl):
         index, vec = push_through_centre(ctl)
         view = ui.click(*ray_to(ctl, index))
         assert view.selection is not None and ui.contact.visible
-        ctl.set_push_vector(*vec)
+        view = ctl.set_push_vector(*vec)
+        ui.draw(view)
+        # The push model's prediction: a push through the centre carries the object
+        # straight, and the app draws its points there and says so.
+        motion = view.push_prediction
+        assert abs(motion.turn) < 0.1
+        assert np.hypot(*(np.asarray(motion.shift) - vec)) < 0.3 * np.hypot(*vec)
+        predicted = ui._nodes["predicted"]
+        held = view.obs.points[view.obs.is_object]
+        assert predicted.visible and len(predicted.points) == len(held)
+        assert predicted.points[:, :2].mean(0) == pytest.approx(
+            held[:, :2].mean(0) + motion.shift, abs=5e-3
+        )
+        assert "push model: the object turns" in ExplorerApp._selection_text(view)
         before = tuple(ui.object_frame.position)
         result = ui.run_push()
         assert np.allclose(ui.object_frame.position, result.outcome.state_after.position)
