@@ -22,8 +22,8 @@ and moves it sideways. This model follows the object as the push primitive moves
 
 On the default pipeline's collected pushes (2026-12-24; 672 that moved the object and
 kept it on the table, the observation before the push against the true motion of its
-points): the carried centroid's error was 0.025 m (median; mean 0.042) against 0.052 m
-(mean 0.072) carried straight, the turn's 10 degrees (median) of a median true turn of
+points): the carried centroid's error was 0.023 m (median; mean 0.039) against 0.052 m
+(mean 0.073) carried straight, the turn's 9 degrees (median) of a median true turn of
 22. Only points are read; nothing about the object's mesh, mass or friction is known.
 """
 
