@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from test_push_model import _side_push
 from test_sim import resting, slab, tilt_deg
 
 from preafford.geometry import make_scene
@@ -131,10 +132,8 @@ def test_the_turn_check_calls_a_push_along_the_edge_that_turns_the_slab_off_a_fa
     state = resting(obj, x=x_edge - 0.03)
     obs = observe(edge, obj, state, 0)
     policy = PreAffordPolicy.load(config=PolicyConfig(turn_fall_margin=SUPPORT_MARGIN))
-    c = np.asarray(state.position)
     for along, length, verdict in ((-0.85, 0.20, "falls"), (0.0, 0.15, "")):
-        contact = (c[0] + along * obj.extents[0] / 2, c[1] - obj.extents[1] / 2, c[2])
-        action = Push(contact, (0.0, length))
+        action = _side_push(obj, state, along * obj.extents[0] / 2, length)
         args = (obs.points, obs.is_object, action.contact, action.displacement)
         assert push_hazard(*args) == ""
         assert push_hazard(*args, turn_margin=SUPPORT_MARGIN) == verdict

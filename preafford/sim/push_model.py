@@ -61,9 +61,14 @@ class PushMotion:
 
     def apply(self, xy: np.ndarray) -> np.ndarray:
         """Points (N, 2) carried by the motion."""
-        c, s = math.cos(self.turn), math.sin(self.turn)
-        rot = np.array([[c, s], [-s, c]])  # row vectors: x @ R^T
-        return (np.asarray(xy, np.float64) - self.centre) @ rot + self.centre + self.shift
+        rel = np.asarray(xy, np.float64) - self.centre
+        return rel @ _turning(self.turn) + self.centre + self.shift
+
+
+def _turning(turn: float) -> np.ndarray:
+    """The matrix that turns row vectors (N, 2) anticlockwise by ``turn`` (rad): x @ R^T."""
+    c, s = math.cos(turn), math.sin(turn)
+    return np.array([[c, s], [-s, c]])
 
 
 def footprint(obj_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,8 +117,7 @@ def push_motion(
     for _ in range(MAX_STEPS):
         if face >= end - 1e-9:
             break
-        cs, sn = math.cos(turn), math.sin(turn)
-        r = rel @ np.array([[cs, sn], [-sn, cs]])
+        r = rel @ _turning(turn)
         q = pos + r
         across = np.abs(q @ t - line)
         along = q @ u
