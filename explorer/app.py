@@ -681,6 +681,18 @@ class ExplorerApp:
                 if event.client is not None:
                     self._typed_vector()
 
+            self.narrow_input = gui.add_checkbox(
+                "Narrow gripper",
+                False,
+                hint="Turn the gripper a quarter turn: 0.06 m of palm across the push, not 0.20",
+            )
+
+            @self.narrow_input.on_update
+            @self.reported("Narrow gripper")
+            def _(event: viser.GuiEvent) -> None:
+                if event.client is not None:
+                    self.draw(self.controller.set_push_narrow(bool(self.narrow_input.value)))
+
             best = gui.add_button("Use best proposal", hint="Push vector := best P1 proposal")
 
             @best.on_click
@@ -785,6 +797,7 @@ class ExplorerApp:
         if view.push_vector is not None:
             self.dx_input.value = round(view.push_vector[0], 4)
             self.dy_input.value = round(view.push_vector[1], 4)
+        self.narrow_input.value = view.push_narrow
         self.history_md.content = self._history_text(view)
         self._update_recording(view)
 
@@ -808,7 +821,8 @@ class ExplorerApp:
         text = f"contact ({x:.3f}, {y:.3f}, {z:.3f}); {len(sel.proposals)} proposals{best}"
         if view.push_vector is not None:
             length = math.hypot(*view.push_vector)
-            text += f"\n\npush {length:.3f} m ({view.push_source}); drag the handle to change it"
+            source = f"{view.push_source}, narrow gripper" if view.push_narrow else view.push_source
+            text += f"\n\npush {length:.3f} m ({source}); drag the handle to change it"
             if view.push_hazard:
                 text += f"\n\n**screen: unsafe**: {HAZARD_TEXT[view.push_hazard]}"
             elif view.push_hazard == "":

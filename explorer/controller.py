@@ -180,6 +180,9 @@ class WorldView:
     selection: Selection | None
     push_vector: tuple[float, float] | None
     push_source: str
+    #: The current push is a narrow push (preafford.sim.state.Push.narrow: the gripper
+    #: turned a quarter turn); a proposal's, or the user's choice.
+    push_narrow: bool
     #: What the observation shows would make the current push unsafe (one of
     #: preafford.sim.screen.HAZARDS), "" for none, None with no push or no observation.
     push_hazard: str | None
@@ -325,6 +328,7 @@ class Controller:
         self._push_vector: tuple[float, float] | None = None
         self._push_source = "user"
         self._push_score: float | None = None
+        self._push_narrow = False
         self._last_step: StepResult | None = None
         self._obs_count = 0
         if recording is not None:
@@ -455,6 +459,7 @@ class Controller:
         self._push_vector = None
         self._push_source = "user"
         self._push_score = None
+        self._push_narrow = False
 
     def _live_frame(self, what: str) -> _Frame:
         """The top frame, checked to allow ``what``."""
@@ -507,7 +512,7 @@ class Controller:
         proposals = tuple(self.policy.push_proposals_at(frame.obs, index))
         if self.policy.config.push_screen:  # mark them all; the best clear one is adopted
             for p in proposals:
-                p.hazard = self.policy.push_hazard(frame.obs, p.contact, p.displacement)
+                p.hazard = self.policy.screen_push(frame.obs, p)
         point = tuple(float(v) for v in frame.obs.points[index])
         self._selection = Selection(index, point, proposals)  # type: ignore[arg-type]
         first = next((p for p in proposals if not p.hazard), proposals[0] if proposals else None)
@@ -519,6 +524,7 @@ class Controller:
         self._push_vector = check_push_vector(*proposal.displacement)
         self._push_source = source
         self._push_score = proposal.score
+        self._push_narrow = proposal.narrow
 
     def set_push_vector(self, dx: object, dy: object) -> WorldView:
         """Set the push displacement (m) from the drag handle or the numeric fields."""
@@ -530,6 +536,18 @@ class Controller:
             self._push_vector = vec
             self._push_source = "user"
             self._push_score = None
+            return self._changed()
+
+    def set_push_narrow(self, narrow: object) -> WorldView:
+        """Push with the gripper turned a quarter turn (True: a narrow push, see
+        preafford.sim.state.Push) or as the paper does (False)."""
+        if not isinstance(narrow, bool):
+            raise ValueError(f"narrow must be True or False, got {narrow!r}")
+        with self._lock:
+            self._live_frame("set a push")
+            if self._push_narrow != narrow:
+                self._push_narrow = narrow
+                self._push_source = "user"
             return self._changed()
 
     def use_proposal(self, rank: int = 0) -> WorldView:
@@ -594,7 +612,7 @@ class Controller:
                 raise ValueError("click on the object first to choose the contact point")
             if self._push_vector is None:
                 raise ValueError("set a push vector first (drag the handle or type dx, dy)")
-            action = Push(self._selection.point, self._push_vector)
+            action = Push(self._selection.point, self._push_vector, self._push_narrow)
             scores = {"c1": self._push_score} if self._push_score is not None else {}
             _, outcome = push(self._scene, self._obj, frame.state, action)
             return self._apply(action, outcome, self._push_source, frame.c2_hat, scores, animate)
@@ -876,9 +894,10 @@ class Controller:
             browse = BrowseInfo(self._session.path, labels, self._browse_position)
         hazard = prediction = None
         if self._selection is not None and self._push_vector is not None and top.obs is not None:
-            hazard = self.policy.push_hazard(top.obs, self._selection.point, self._push_vector)
+            point, vector, narrow = self._selection.point, self._push_vector, self._push_narrow
+            hazard = self.policy.push_hazard(top.obs, point, vector, narrow=narrow)
             held = top.obs.points[top.obs.is_object]
-            prediction = push_motion(held, self._selection.point, self._push_vector)
+            prediction = push_motion(held, point, vector, narrow=narrow)
         return WorldView(
             version=self._version,
             world_id=self._world_id,
@@ -900,6 +919,7 @@ class Controller:
             selection=self._selection,
             push_vector=self._push_vector,
             push_source=self._push_source,
+            push_narrow=self._push_narrow,
             push_hazard=hazard,
             push_prediction=prediction,
             terminal=top.terminal,

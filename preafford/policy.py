@@ -67,6 +67,7 @@ from preafford.sim.sampling import (
     observed_pivot_point,
 )
 from preafford.sim.screen import (
+    APPROACH_HAZARDS,
     DROP_MARGIN,
     SUPPORT_MARGIN,
     grasp_hits,
@@ -232,6 +233,14 @@ class PolicyConfig:
     #: seen around it must leave its carried outline this far from it, in any direction
     #: (preafford.sim.screen.wall_clearance; 0: it may end touching it). Not in the paper.
     jam_margin: float = 0.0
+    #: When the screen finds a push's start pose or sliding path in the scene, screen it
+    #: again as a narrow push (preafford.sim.state.Push.narrow: the gripper turned a
+    #: quarter turn, 0.06 m of palm across the push instead of 0.20; not in the paper) and
+    #: execute it so when that is clear. The wide palm is what stops every push of a
+    #: narrow object lying against a wall: along the wall it runs into it, and away from
+    #: it the fingers cannot get behind the object. The push keeps its C1 score (C1 does
+    #: not see the gripper's turn).
+    narrow_pushes: bool = False
     #: The closed loop executes at most this much (m) of each push, along its direction,
     #: and then observes and plans again (a receding horizon; not in the paper, whose loop
     #: executes every push whole). The push is chosen and scored by C1 whole, and
@@ -400,10 +409,13 @@ class ScoredPush:
     #: What the observation shows would make the push unsafe (one of
     #: preafford.sim.screen.HAZARDS), "" when screened and clear, None when not screened.
     hazard: str | None = None
+    #: Executed as a narrow push (PolicyConfig.narrow_pushes): the screen found the wide
+    #: gripper's approach in the scene and the narrow one's clear.
+    narrow: bool = False
 
     @property
     def action(self) -> Push:
-        return Push(self.contact, self.displacement)
+        return Push(self.contact, self.displacement, self.narrow)
 
 
 @dataclass
@@ -969,9 +981,9 @@ class PreAffordPolicy:
             out.append(q)
         return out
 
-    def push_hazard(self, obs: Observation, contact, displacement) -> str:
+    def push_hazard(self, obs: Observation, contact, displacement, narrow: bool = False) -> str:
         """The screen's verdict on one push (one of preafford.sim.screen.HAZARDS, or "")
-        at this policy's fall margin."""
+        at this policy's fall margin (``narrow``: as a narrow push)."""
         return push_hazard(
             obs.points,
             obs.is_object,
@@ -985,6 +997,7 @@ class PreAffordPolicy:
             drop_margin=self.config.drop_margin,
             camera=obs.camera_position if self.config.drop_see_through else None,
             jam_margin=self.config.jam_margin,
+            narrow=narrow,
         )
 
     def screen_pivots(self, obs: Observation, pivots: list[ScoredPivot]) -> list[ScoredPivot]:
@@ -995,9 +1008,20 @@ class PreAffordPolicy:
 
     def screen_pushes(self, obs: Observation, pushes: list[ScoredPush]) -> list[ScoredPush]:
         """Screen ``pushes`` (best first) in order until one is clear; return them with
-        that one first and the hazardous ones it passed over last (``hazard`` set on
-        every screened push)."""
-        return _screened(pushes, lambda p: self.push_hazard(obs, p.contact, p.displacement))
+        that one first and the hazardous ones it passed over last (:meth:`screen_push`
+        on every screened push)."""
+        return _screened(pushes, lambda p: self.screen_push(obs, p))
+
+    def screen_push(self, obs: Observation, p: ScoredPush) -> str:
+        """The screen's verdict on ``p`` (:meth:`push_hazard`), with ``p.narrow`` set when
+        only the narrow push is clear (PolicyConfig.narrow_pushes): then ""."""
+        found = self.push_hazard(obs, p.contact, p.displacement)
+        p.narrow = False
+        if found in APPROACH_HAZARDS and self.config.narrow_pushes:
+            p.narrow = not self.push_hazard(obs, p.contact, p.displacement, narrow=True)
+            if p.narrow:
+                return ""
+        return found
 
     def choose_pushes(self, obs: Observation, maps: AffordanceMaps) -> list[ScoredPush]:
         """Top n1 points by A1 (and the centre point with PolicyConfig.centre_contact), m1

@@ -795,7 +795,8 @@ class SessionRecorder:
         if isinstance(action, Push):
             d = ", ".join(f"{v:.3f}" for v in action.displacement)
             moved = np.linalg.norm(outcome.object_displacement)
-            what = f"push at ({c}) by ({d}) m: object moved {moved:.3f} m"
+            narrow = ", narrow gripper" if action.narrow else ""
+            what = f"push at ({c}) by ({d}) m{narrow}: object moved {moved:.3f} m"
             what += f", turned {math.degrees(outcome.rotation):.1f} deg"
             good = safe and outcome.contacted
         else:

@@ -361,6 +361,30 @@ def test_session_recording_reads_back_and_replays_with_zero_deviation(ctl):
     assert report.max_position_deviation == 0.0 and report.max_rotation_deviation == 0.0
 
 
+def test_a_narrow_push_is_screened_run_recorded_and_replayed_narrow(ctl):
+    """The Narrow gripper choice (preafford.sim.state.Push.narrow) reaches the screen, the
+    push model, the simulator and the recording, which replays it exactly."""
+    index, vec = push_through_centre(ctl)
+    ctl.select_index(index)
+    ctl.set_push_vector(*vec)
+    with pytest.raises(ValueError, match="narrow must be True or False"):
+        ctl.set_push_narrow("yes")
+    assert not ctl.view().push_narrow
+    view = ctl.set_push_narrow(True)
+    assert view.push_narrow and view.push_source == "user"
+    point = view.selection.point
+    assert view.push_hazard == ctl.policy.push_hazard(view.obs, point, vec, narrow=True)
+    result = ctl.push()
+    assert result.action.narrow and result.outcome.contacted
+    assert not ctl.view().push_narrow  # a new observation starts with the paper's push
+    path = ctl.recording_path
+    ctl.close()
+    session = read_session(path)
+    assert [s.action.narrow for s in session.steps] == [True]
+    report = replay(path)
+    assert report.ok and report.max_position_deviation == 0.0, report.format()
+
+
 def test_a_recording_can_be_browsed_and_resumed_in_a_new_recording(policy, tmp_path):
     with Controller(policy, "edge", "tablet", 0, recordings_dir=tmp_path) as c:
         first = do_push(c)
@@ -417,6 +441,13 @@ def test_the_app_draws_clicks_and_pushes_and_reports_errors(ctl):
             held[:, :2].mean(0) + motion.shift, abs=5e-3
         )
         assert "push model: the object turns" in ExplorerApp._selection_text(view)
+        ui.narrow_input.value = True  # as the browser's checkbox does
+        view = ctl.set_push_narrow(True)
+        ui.draw(view)
+        assert ui.narrow_input.value and "narrow gripper" in ui.selection_md.content
+        view = ctl.set_push_narrow(False)
+        ui.draw(view)
+        assert not ui.narrow_input.value and "narrow" not in ui.selection_md.content
         before = tuple(ui.object_frame.position)
         result = ui.run_push()
         assert np.allclose(ui.object_frame.position, result.outcome.state_after.position)

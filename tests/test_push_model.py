@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from test_sim import resting, slab
 
-from preafford.geometry import make_scene
-from preafford.sim import Push, observe, push
-from preafford.sim.push_model import PushMotion, footprint, push_motion
+from preafford.geometry import make_object, make_scene
+from preafford.geometry.scenes import quat_to_matrix
+from preafford.sim import Push, observe, place, push
+from preafford.sim.push_model import PushMotion, footprint, mass_centre, push_motion
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +81,31 @@ def test_the_footprint_keeps_one_point_per_cell_and_its_highest_top():
     xy, top = footprint(pts)
     assert len(xy) == 2
     assert sorted(top) == pytest.approx([0.01, 0.03])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_mass_centre_of_a_cap_lies_near_its_true_centre_of_mass(table, seed):
+    """The camera sees a cap's crown from one side, and its thin visor densely: the points'
+    mean lies several centimetres off the centre of mass, the column-weighted estimate
+    within 2.5 cm and at most half as far."""
+    obj = make_object("hat", 100 + seed)
+    state = place(table, obj, seed=seed)
+    obs = observe(table, obj, state, seed)
+    pts = obs.points[obs.is_object]
+    com = (quat_to_matrix(state.quat) @ obj.com + np.asarray(state.position))[:2]
+    estimate = np.linalg.norm(mass_centre(pts) - com)
+    mean = np.linalg.norm(pts[:, :2].mean(axis=0) - com)
+    assert estimate < 0.025
+    assert estimate < mean / 2
+
+
+def test_the_mass_centre_of_a_flat_object_is_its_footprint_centre():
+    grid = np.stack(np.meshgrid(np.arange(20) * 0.01, np.arange(10) * 0.01), -1).reshape(-1, 2)
+    dense = grid[grid[:, 0] < 0.05]  # the camera saw one end four more times over
+    pts = np.vstack([grid, *[dense] * 4])
+    pts = np.column_stack([pts, np.zeros(len(pts))])
+    assert mass_centre(pts) == pytest.approx([0.095, 0.045], abs=1e-9)
+    assert pts[:, 0].mean() < 0.07
 
 
 def test_bad_pushes_are_refused_with_a_clear_error():

@@ -1,15 +1,18 @@
 """Push screening on an observation (preafford.sim.screen): what it calls unsafe is what
 the simulator then flags, and a plain push is left alone."""
 
+import json
 import math
 
 import numpy as np
 import pytest
+import trimesh
 from test_push_model import _side_push
 from test_sim import resting, slab, tilt_deg
 
 from preafford.geometry import make_scene
-from preafford.sim import Push, observe, push
+from preafford.geometry.objects import object_from_parts
+from preafford.sim import ObjectState, Push, observe, push
 from preafford.sim.screen import (
     HAZARDS,
     SUPPORT_MARGIN,
@@ -252,6 +255,69 @@ def test_the_jam_margin_catches_a_glancing_push_into_the_wall(wall):
         obs.points, obs.is_object, away.contact, away.displacement, jam_margin=0.04
     )
     assert hazard != "jams"
+
+
+def _strip_along_the_wall(wall):
+    """A phone-sized strip (0.16 x 0.07 x 0.008 m) lying 2 mm from the wall, its long side
+    along it; the unit vectors (xy) towards the wall and along it."""
+    f = wall.feature("wall")
+    a = np.asarray(f.approach)[:2]
+    along = np.array([-a[1], a[0]])
+    obj = object_from_parts(
+        [trimesh.creation.box((0.16, 0.07, 0.008))],
+        category="phone",
+        name="strip",
+        density=1300.0,
+        hard=True,
+    )
+    centre = np.asarray(f.entry[:2]) - a * (0.035 + 0.002) - along * 0.05
+    half_yaw = math.atan2(along[1], along[0]) / 2
+    quat = (math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw))
+    return obj, ObjectState((*centre, 0.75 + 0.004), quat), a, along
+
+
+def test_a_narrow_push_runs_along_the_wall_where_the_wide_palm_cannot(wall):
+    """A strip lying against the wall: a push along the wall at its rear end, 2 cm off its
+    centre line, runs the wide palm (0.20 m across) into the wall, in the screen and in
+    the simulator; the narrow push (the gripper turned a quarter turn) is clear and slides
+    the strip 0.10 m along the wall. The wall beside the strip is no jam. The policy's
+    screen executes such a push narrow with PolicyConfig.narrow_pushes, and not without."""
+    from preafford.policy import PreAffordPolicy, ScoredPush
+
+    obj, state, a, along = _strip_along_the_wall(wall)
+    centre = np.asarray(state.position[:2])
+    contact = (*(centre - along * 0.08 - a * 0.02), 0.758)
+    wide = Push(contact, tuple(along * 0.10))
+    narrow = Push(contact, tuple(along * 0.10), narrow=True)
+    obs = observe(wall, obj, state, 0)
+    args = (obs.points, obs.is_object, contact, wide.displacement)
+    assert push_hazard(*args) == "start_collides"
+    assert push_hazard(*args, narrow=True) == ""
+    _, out = push(wall, obj, state, wide)
+    assert out.flags.start_in_collision and not out.safe
+    _, out = push(wall, obj, state, narrow)
+    assert out.safe and out.contacted
+    assert np.asarray(out.object_displacement) @ along == pytest.approx(0.10, abs=0.01)
+    assert abs(np.asarray(out.object_displacement) @ a) < 0.01
+    assert abs(out.yaw_change) < math.radians(5.0)
+
+    policy = PreAffordPolicy.load()
+    for on in (True, False):
+        p = ScoredPush(0, contact, wide.displacement, 1.0)
+        policy.with_config(narrow_pushes=on).screen_pushes(obs, [p])
+        assert p.narrow is on and p.action == (narrow if on else wide)
+        assert p.hazard == ("" if on else "start_collides")
+
+
+def test_a_narrow_push_is_plain_data():
+    from preafford.sim import action_from_dict
+
+    action = Push((0.1, 0.2, 0.8), (0.05, 0.0), narrow=True)
+    assert action_from_dict(json.loads(json.dumps(action.to_dict()))) == action
+    old = {"type": "push", "contact": [0.1, 0.2, 0.8], "displacement": [0.05, 0.0]}
+    assert action_from_dict(old) == Push((0.1, 0.2, 0.8), (0.05, 0.0))  # a wide push
+    with pytest.raises(ValueError, match="narrow must be True or False"):
+        Push((0.1, 0.2, 0.8), (0.05, 0.0), narrow="yes")
 
 
 def test_a_push_up_the_ramp_is_not_called_a_jam():

@@ -282,3 +282,16 @@ def test_swept_gripper_volume_sees_a_table_under_the_fingertips():
     assert swept_hits(cfg, beside, side, np.zeros((1, 3)), 0.0, clearance=0.02)[0] == 1
     under = np.array([[0.0, 0.0, -(cfg.tip_z + 0.01)]])
     assert swept_hits(cfg, under, side, np.zeros((1, 3)), 0.0, clearance=0.02)[0] == 0
+    # A slide runs along the gripper's +x (a push), or +y (a narrow push): a point 5 cm
+    # beyond the closed fingers along one of them is hit by that slide only (the pose
+    # points down, so the gripper's y and z are the world's -y and -z).
+    ahead_x = np.array([[cfg.finger_width / 2 + 0.05, 0.0, -(cfg.tip_z - 0.01)]])
+    ahead_y = np.array([[0.0, -(cfg.finger_thickness + 0.05), -(cfg.tip_z - 0.01)]])
+    for pts, axis in ((ahead_x, 0), (ahead_y, 1)):
+        for slide_axis in (0, 1):
+            hits = swept_hits(
+                cfg, pts, side, np.zeros((1, 3)), 0.0, 0.002, 0.0, 0.08, 0.0, slide_axis
+            )
+            assert hits[0] == (slide_axis == axis), (axis, slide_axis)
+    with pytest.raises(ValueError, match="slide_axis must be 0"):
+        swept_hits(cfg, ahead_x, side, np.zeros((1, 3)), 0.0, slide_axis=2)

@@ -211,17 +211,18 @@ def swept_hits(
     opening: float | None = None,
     slide: float | np.ndarray = 0.0,
     clearance: float = 0.0,
+    slide_axis: int = 0,
 ) -> np.ndarray:
     """How many ``points`` (N, 3) lie inside the volume the gripper sweeps while it
     approaches each pose: fingers ``opening`` apart (default ``max_opening``: a grasp) and
     the palm (:func:`swept_boxes`), moved from ``approach_distance`` behind the pose to
     it, then ``slide`` (m, scalar or (M,)) along its own +x (a push: fingers down, x along
-    the push). Poses are ``rotations`` (M, 3, 3) (columns: gripper x, closing y, approach
-    z in the world) and ``origins`` (M, 3). Boxes are shrunk by ``margin`` (m) so points
-    on a pad's surface do not count. Returns (M,) counts; a motion with hits would start
-    in, or run into, what was seen. ``clearance`` (m) grows every box across the approach
-    (along the gripper's x and y) on each side: sparse points of a surface the gripper
-    only grazes fall between them."""
+    the push), or +y with ``slide_axis`` 1 (a narrow push). Poses are ``rotations``
+    (M, 3, 3) (columns: gripper x, closing y, approach z in the world) and ``origins``
+    (M, 3). Boxes are shrunk by ``margin`` (m) so points on a pad's surface do not count.
+    Returns (M,) counts; a motion with hits would start in, or run into, what was seen.
+    ``clearance`` (m) grows every box across the approach (along the gripper's x and y) on
+    each side: sparse points of a surface the gripper only grazes fall between them."""
     pts = np.asarray(points, np.float64)
     rot = np.asarray(rotations, np.float64)
     org = np.asarray(origins, np.float64)
@@ -233,13 +234,16 @@ def swept_hits(
     def within(b: int, a: np.ndarray, axis: int, grow: np.ndarray | float = 0.0) -> np.ndarray:
         return (a > lo[b, axis]) & (a < hi[b, axis] + grow)
 
+    if slide_axis not in (0, 1):
+        raise ValueError(f"slide_axis must be 0 (x) or 1 (y), got {slide_axis!r}")
+    grow_x, grow_y = (reach, 0.0) if slide_axis == 0 else (0.0, reach)
     # The finger boxes share their x and z ranges: test those once (the hot path of the
     # necessity check's collision check).
-    fingers = within(0, x, 0, reach) & within(0, z, 2)
-    across = within(0, y, 1)
+    fingers = within(0, x, 0, grow_x) & within(0, z, 2)
+    across = within(0, y, 1, grow_y)
     for b in range(1, len(lo) - 1):
-        across |= within(b, y, 1)
-    palm = within(-1, x, 0, reach) & within(-1, y, 1) & within(-1, z, 2)
+        across |= within(b, y, 1, grow_y)
+    palm = within(-1, x, 0, grow_x) & within(-1, y, 1, grow_y) & within(-1, z, 2)
     return ((fingers & across) | palm).sum(-1)
 
 

@@ -250,16 +250,34 @@ def _fingers_down(u: np.ndarray) -> np.ndarray:
     return _quat_wxyz(fingers_down(u))
 
 
+def push_pose(u: np.ndarray, narrow: bool = False) -> Rotation:
+    """The gripper's orientation for a push along the horizontal unit vector ``u``:
+    :func:`fingers_down` along it, or (a narrow push, see :class:`Push`) a quarter turn
+    from that, its closing axis (+y) along ``u``."""
+    return fingers_down(np.array([-u[1], u[0]])) if narrow else fingers_down(u)
+
+
+def push_lead(cfg: SimConfig, narrow: bool = False) -> float:
+    """How far (m) the closed fingers reach ahead of the gripper origin along a push: half
+    a finger's width, or (narrow) one finger's thickness, the closed pair's half."""
+    return cfg.gripper.finger_thickness if narrow else cfg.gripper.finger_width / 2
+
+
 def push_start(
-    points: np.ndarray, contact: np.ndarray, u: np.ndarray, cfg: SimConfig = DEFAULT_SIM
+    points: np.ndarray,
+    contact: np.ndarray,
+    u: np.ndarray,
+    cfg: SimConfig = DEFAULT_SIM,
+    narrow: bool = False,
 ) -> tuple[np.ndarray, float]:
     """Where a push along the horizontal unit vector ``u`` lowers the gripper to (its
     origin, world) and how far back along ``u`` from ``contact`` that is: behind every one
     of the object's ``points`` (N, 3) on the push line, the fingertips ``below_contact``
-    under the contact but never under the lowest point plus ``min_tip_height``."""
+    under the contact but never under the lowest point plus ``min_tip_height``
+    (``narrow``: the gripper of a narrow push, :func:`push_pose`)."""
     pc = cfg.push
     behind = float(np.max((contact[:2] - points[:, :2]) @ u[:2]))
-    back = max(0.0, behind) + pc.start_gap + cfg.gripper.finger_width / 2
+    back = max(0.0, behind) + pc.start_gap + push_lead(cfg, narrow)
     start_xy = contact[:2] - u[:2] * back
     tip_h = max(contact[2] - pc.below_contact, float(points[:, 2].min()) + pc.min_tip_height)
     return np.array([*start_xy, tip_h + cfg.gripper.tip_z]), back
@@ -455,8 +473,8 @@ def push(
     contact = np.asarray(action.contact, dtype=float)
     verts = _object_vertices_world(obj, state)
     # Start behind everything of the object along the push line.
-    low, back = push_start(verts, contact, u, cfg)
-    q = _fingers_down(u)
+    low, back = push_start(verts, contact, u, cfg, action.narrow)
+    q = _quat_wxyz(push_pose(u, action.narrow))
     high = low + np.array([0.0, 0.0, pc.approach_height])
 
     world = World(scene, obj, state, cfg)

@@ -6,10 +6,12 @@ The push screen's other checks carry the object's points straight along the push
 off the object's centre also turns it, and the turn shortens how far its centroid goes
 and moves it sideways. This model follows the object as the push primitive moves it:
 
-- the object presses on its support with a uniform pressure over its footprint (the
-  observed points' horizontal cells, FOOTPRINT_CELL wide), so its friction is an
-  ellipsoidal limit surface with ``c = m_max / f_max`` the cells' mean distance from
-  their centroid (Lee & Cutkosky 1991; Lynch, Maekawa & Tanie 1992);
+- the object presses on its support over its footprint (the observed points' horizontal
+  cells, FOOTPRINT_CELL wide), each cell with the weight of a solid column up to its
+  observed top (:func:`columns`), so its friction is an ellipsoidal limit surface with
+  ``c = m_max / f_max`` the cells' weighted mean distance from their weighted centroid,
+  :func:`mass_centre`, about which it turns (Lee & Cutkosky 1991; Lynch, Maekawa & Tanie
+  1992);
 - the closed fingers' leading face (``2 * finger_thickness`` wide across the push) and the
   palm's (``palm_size[1]`` wide, ``(palm_size[0] - finger_width) / 2`` ahead of it) meet
   the first footprint cell whose observed top reaches above their lower edge, with
@@ -20,11 +22,15 @@ and moves it sideways. This model follows the object as the push primitive moves
   cone's edge otherwise; the contact is re-chosen every step (the first cell met), so a
   flat side that turns onto the face is pushed straight on, as a line contact is.
 
-On the default pipeline's collected pushes (2026-12-24; 672 that moved the object and
-kept it on the table, the observation before the push against the true motion of its
-points): the carried centroid's error was 0.023 m (median; mean 0.039) against 0.052 m
-(mean 0.073) carried straight, the turn's 9 degrees (median) of a median true turn of
-22. Only points are read; nothing about the object's mesh, mass or friction is known.
+On the default pipeline's collected pushes (the observation before the push against the
+true motion): of 672 that moved the object and kept it on the table, the centroid of the
+observed points was carried to 0.024 m (median; mean 0.039) of where they went, against
+0.052 m (mean 0.073) carried straight, the turn to 9.9 degrees (median) of a median true
+turn of 22 (2026-12-25; with uniform pressure 0.023 m and 9 degrees); of 2,741 at the
+edge, the centre of mass (:func:`mass_centre`) to 0.026 m of the true one (mean 0.037),
+against 0.030 m (0.040) with the points' mean and uniform pressure and 0.055 m carried
+straight. Only points are read; nothing about the object's mesh, mass or friction is
+known.
 """
 
 from __future__ import annotations
@@ -35,11 +41,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from preafford.config import DEFAULT_SIM, SimConfig
-from preafford.sim.primitives import push_start
+from preafford.sim.primitives import push_lead, push_start
 
 #: The footprint is read on a horizontal grid of this cell (m): every cell that holds an
 #: observed point presses on the support alike, wherever the camera saw it densely.
 FOOTPRINT_CELL = 0.005
+#: A footprint cell's solid column is at least this tall (m), so that a cell seen only at
+#: the object's lowest height (a thin object's top face) still weighs.
+MIN_COLUMN = 0.001
 #: The face's travel is followed in steps of this (m); 0.002 gave the same errors.
 MODEL_STEP = 0.004
 #: Coulomb friction between the finger face and the object: PhysX averages the pads' 1.0
@@ -81,15 +90,36 @@ def footprint(obj_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return obj_points[first, :2], top
 
 
+def columns(obj_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The footprint (:func:`footprint`) with each cell's weight: the height of a solid
+    column from the lowest observed point up to the cell's top (at least MIN_COLUMN), the
+    object's mass above the cell if it were solid and of one density."""
+    xy, top = footprint(obj_points)
+    return xy, top, np.maximum(top - float(obj_points[:, 2].min()), MIN_COLUMN)
+
+
+def mass_centre(obj_points: np.ndarray) -> np.ndarray:
+    """Where the object's centre of mass lies (xy), estimated from its observed points
+    (N, 3): the centroid of :func:`columns` weighted by their heights. The points' own
+    mean lies where the camera saw the object densely: for the shipped caps, on the side
+    facing the camera, 37 mm from the true centre (median) against 15 mm for this; for the
+    flat categories 4-14 mm against 3-8 mm (the default pipeline's collected pushes,
+    2026-12-25)."""
+    xy, _, weight = columns(np.asarray(obj_points, np.float64))
+    return weight @ xy / weight.sum()
+
+
 def push_motion(
     obj_points: np.ndarray,
     contact,
     displacement,
     cfg: SimConfig = DEFAULT_SIM,
+    narrow: bool = False,
 ) -> PushMotion:
     """The motion a push (``contact``, ``displacement``; eq. 1) gives the object whose
     observed points are ``obj_points`` (N, 3), by the quasi-static model of the module
-    docstring. The identity when no part of the object lies in the face's way."""
+    docstring (``narrow``: a narrow push, :class:`preafford.sim.state.Push`). The identity
+    when no part of the object lies in the face's way."""
     pts = np.asarray(obj_points, np.float64)
     d = np.asarray(displacement, np.float64)[:2]
     length = float(np.linalg.norm(d))
@@ -98,20 +128,23 @@ def push_motion(
     u = d / length
     t = np.array([-u[1], u[0]])
     c = np.asarray(contact, np.float64)
-    origin, _ = push_start(pts, c, np.array([*u, 0.0]), cfg)
+    origin, _ = push_start(pts, c, np.array([*u, 0.0]), cfg, narrow)
     g = cfg.gripper
     tip = origin[2] - g.tip_z  # the fingertips' height
-    xy, top = footprint(pts)
-    centre = xy.mean(axis=0)
+    xy, top, weight = columns(pts)
+    weight = weight / weight.sum()
+    centre = weight @ xy
     rel = xy - centre
     # A footprint of one cell turns like a disc of that cell's size.
-    c2 = max(float(np.mean(np.linalg.norm(rel, axis=1))), FOOTPRINT_CELL / 2) ** 2
+    c2 = max(float(weight @ np.linalg.norm(rel, axis=1)), FOOTPRINT_CELL / 2) ** 2
     # Which cells each part of the pusher can meet (their tops above its lower edge), how
     # far across the push line it reaches, and how far ahead of the finger face it leads.
     fingers = top > tip
     palm = top > tip + g.finger_length
-    half_fingers, half_palm = g.finger_thickness, g.palm_size[1] / 2
-    palm_lead = (g.palm_size[0] - g.finger_width) / 2
+    lead = push_lead(cfg, narrow)
+    half_fingers = g.finger_width / 2 if narrow else g.finger_thickness
+    half_palm = g.palm_size[0 if narrow else 1] / 2
+    palm_lead = g.palm_size[1 if narrow else 0] / 2 - lead
     line = float(c[:2] @ t)
     pos, turn, face, end = centre.copy(), 0.0, -math.inf, math.inf
     for _ in range(MAX_STEPS):

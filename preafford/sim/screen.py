@@ -58,8 +58,8 @@ from scipy.spatial.transform import Rotation
 
 from preafford.config import DEFAULT_SIM, GripperConfig, SimConfig
 from preafford.sim.gripper import swept_columns, swept_hits
-from preafford.sim.primitives import fingers_down, pivot_start, push_start
-from preafford.sim.push_model import push_motion
+from preafford.sim.primitives import pivot_start, push_lead, push_pose, push_start
+from preafford.sim.push_model import mass_centre, push_motion
 
 #: Support for the carried object is looked for among scene points within this horizontal
 #: radius (m) of where it starts or of where it is carried: farther surfaces say nothing
@@ -146,6 +146,8 @@ AHEAD_COS = math.cos(math.pi / 4)
 PROBE_DIRECTIONS = 16
 PROBE_LENGTHS = (0.06, 0.15)
 HAZARDS = ("start_collides", "path_collides", "falls", "drops", "jams")
+#: The hazards of the gripper's own approach (the rest are where the object goes).
+APPROACH_HAZARDS = HAZARDS[:2]
 #: Each hazard in words (for the explorer and reports).
 HAZARD_TEXT = {
     "start_collides": "the gripper would start in, or land on, what is seen",
@@ -178,17 +180,18 @@ def solid_below(points: np.ndarray, floor: float, step: float = SOLID_STEP) -> n
     return np.vstack([points, copies])
 
 
-def beyond_support(
+def support_hull(
     scene_points: np.ndarray,
     bottom: float,
     start: np.ndarray,
     target: np.ndarray,
     margin: float = 0.0,
-) -> float:
-    """How far (m) ``target`` (xy) lies outside the convex hull of the support seen around
-    ``start`` and ``target`` (< 0: inside; -inf: too little support seen to tell).
+) -> np.ndarray | None:
+    """The convex hull of the support seen around ``start`` and ``target`` (xy) as its
+    facets' rows (normal x, normal y, offset; ``normal . x + offset <= 0`` inside), or None
+    when too little support is seen to tell.
 
-    ``start`` is where the object's centroid rests, so the support reaches at least
+    ``start`` is where the object's centre rests, so the support reaches at least
     ``margin`` around it (the hull holds a disc of that radius there): an object that
     overhangs an edge hides the table under it, and without the disc its resting pose
     can read outside the seen support, which made every push from it a fall."""
@@ -198,17 +201,30 @@ def beyond_support(
     dist = np.minimum(np.linalg.norm(band - start, axis=1), np.linalg.norm(band - target, axis=1))
     near = band[dist < SUPPORT_RADIUS]
     if len(near) < MIN_SUPPORT_POINTS:
-        return -math.inf
+        return None
     if margin > 0.0:  # an octagon around the disc: its sides ``margin`` from ``start``
         turns = np.arange(8) * (math.pi / 4)
         ring = margin / math.cos(math.pi / 8) * np.stack([np.cos(turns), np.sin(turns)], 1)
         near = np.vstack([near, start + ring])
     try:
-        hull = ConvexHull(near)
+        return ConvexHull(near).equations
     except QhullError:  # all points on a line: nothing to tell inside from outside
+        return None
+
+
+def beyond_support(
+    scene_points: np.ndarray,
+    bottom: float,
+    start: np.ndarray,
+    target: np.ndarray,
+    margin: float = 0.0,
+) -> float:
+    """How far (m) ``target`` (xy) lies outside :func:`support_hull` (< 0: inside; -inf:
+    too little support seen to tell)."""
+    facets = support_hull(scene_points, bottom, start, target, margin)
+    if facets is None:
         return -math.inf
-    # Hull facets: normal . x + offset <= 0 inside; the distance outside is the max.
-    return float(np.max(hull.equations[:, :2] @ target + hull.equations[:, 2]))
+    return float(np.max(facets[:, :2] @ target + facets[:, 2]))
 
 
 def _carry_steps(obj_points: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
@@ -332,14 +348,20 @@ def jam_shift(
     scene_points: np.ndarray, obj_points: np.ndarray, u: np.ndarray, length: float
 ) -> float:
     """How far (m) the object, carried along the unit vector ``u`` (xy), travels before it
-    first meets seen scene points above its level ahead of it, if what it meets first
-    rises more than RIDE_STEP above its lowest point (a wall); inf when it meets nothing
-    or only what it rides up (a ramp's foot) within ``length``."""
+    first meets seen scene points above its level ahead of it and within the band its
+    outline sweeps, if what it meets first rises more than RIDE_STEP above its lowest
+    point (a wall); inf when it meets nothing or only what it rides up (a ramp's foot)
+    within ``length``."""
     bottom, above = _above(scene_points, obj_points, SUPPORT_RISE)
     if not len(above):
         return math.inf
     outline, shifts = _carry_steps(obj_points, length)
     tree = cKDTree(above[:, :2])
+    # The band the object sweeps across the push: a wall beside it, parallel to the push,
+    # lies outside it however close the object lies to it.
+    across = np.array([-u[1], u[0]])
+    side = outline @ across
+    lo, hi = float(side.min()), float(side.max())
     for shift in shifts:
         carried = outline + u[:2] * shift
         met = tree.query_ball_point(carried, MEET_RADIUS)
@@ -350,7 +372,10 @@ def jam_shift(
         # Only what lies ahead stops the object: a wall it already touches behind it, or
         # slides along beside it, does not.
         gap = above[hit, :2] - carried[own]
-        hit = hit[gap @ u[:2] > AHEAD_COS * np.linalg.norm(gap, axis=1)]
+        band = above[hit, :2] @ across
+        hit = hit[
+            (gap @ u[:2] > AHEAD_COS * np.linalg.norm(gap, axis=1)) & (band >= lo) & (band <= hi)
+        ]
         if len(hit):
             return float(shift) if above[hit, 2].max() > bottom + RIDE_STEP else math.inf
     return math.inf
@@ -383,12 +408,14 @@ def _approach_hazard(
     approach: float,
     slide: float,
     cfg: SimConfig,
+    narrow: bool = False,
 ) -> str:
     """ "start_collides", "path_collides" or "" for the closed, fingers-down gripper
     lowered ``approach`` onto ``origin`` and slid ``slide`` along ``u`` (a push's and a
-    pivot's approach): object points are checked without clearance (the fingers start
-    only a start gap behind the object), scene points, read as a height field, with it."""
-    rot = fingers_down(u).as_matrix()[None]
+    pivot's approach; ``narrow``: turned as for a narrow push, :func:`push_pose`): object
+    points are checked without clearance (the fingers start only a start gap behind the
+    object), scene points, read as a height field, with it."""
+    rot = push_pose(u, narrow).as_matrix()[None]
     org = origin[None]
     solid = solid_below(near_path(scene, origin, u, slide), origin[2] - cfg.gripper.tip_z)
     if (
@@ -397,7 +424,15 @@ def _approach_hazard(
     ):
         return "start_collides"
     slid = swept_hits(
-        cfg.gripper, solid, rot, org, 0.0, opening=0.0, slide=slide, clearance=CLEARANCE
+        cfg.gripper,
+        solid,
+        rot,
+        org,
+        0.0,
+        opening=0.0,
+        slide=slide,
+        clearance=CLEARANCE,
+        slide_axis=1 if narrow else 0,
     )
     return "path_collides" if slid[0] else ""
 
@@ -454,8 +489,10 @@ def push_hazard(
     jam_margin: float = 0.0,
     support_margin_growth: float = 0.0,
     turn_margin: float | None = None,
+    narrow: bool = False,
 ) -> str:
-    """The first hazard (one of HAZARDS) the observation shows for this push, or "";
+    """The first hazard (one of HAZARDS) the observation shows for this push (``narrow``:
+    a narrow push, see :class:`preafford.sim.state.Push`), or "";
     ``support_margin`` (m) is how far inside the seen support the carried centroid must
     land (see SUPPORT_MARGIN), plus ``support_margin_growth`` (m per m) times the push's
     length (a longer push turns the object further from where its centroid is carried),
@@ -471,19 +508,21 @@ def push_hazard(
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
-    origin, back = push_start(obj, c, u, cfg)
-    gap = back - cfg.gripper.finger_width / 2
-    hazard = _approach_hazard(obj, scene, origin, u, cfg.push.approach_height, gap + length, cfg)
+    origin, back = push_start(obj, c, u, cfg, narrow)
+    gap = back - push_lead(cfg, narrow)
+    hazard = _approach_hazard(
+        obj, scene, origin, u, cfg.push.approach_height, gap + length, cfg, narrow
+    )
     if hazard:
         return hazard
-    centre = obj[:, :2].mean(axis=0)
+    centre = mass_centre(obj)
     target = centre + u[:2] * length
     bottom = float(obj[:, 2].min())
     margin = support_margin + support_margin_growth * length
     if len(scene) and beyond_support(scene, bottom, centre, target, margin) > -margin:
         return "falls"
     if turn_margin is not None and len(scene):
-        turned = push_motion(obj, c, displacement, cfg).apply(obj[:, :2]).mean(axis=0)
+        (turned,) = push_motion(obj, c, displacement, cfg, narrow=narrow).apply(centre[None])
         if beyond_support(scene, bottom, centre, turned, turn_margin) > -turn_margin:
             return "falls"
     if drop_check and len(scene):

@@ -65,21 +65,36 @@ class ObjectState:
 
 @dataclass(frozen=True)
 class Push:
-    """Pre-grasp push, eq. (1): contact point p1 (world, m) and horizontal displacement (m)."""
+    """Pre-grasp push, eq. (1): contact point p1 (world, m) and horizontal displacement (m).
+
+    ``narrow`` (an extension, not in the paper) turns the gripper a quarter turn about the
+    vertical, its closing axis along the push: the leading finger's ``finger_width`` and
+    the palm's ``palm_size[0]`` side then face the object (0.02 and 0.06 m across the push
+    instead of the closed pair's 0.04 and the palm's 0.20), so a push can run along a wall
+    or beside a slope (``PolicyConfig.narrow_pushes``)."""
 
     contact: Vec3
     displacement: tuple[float, float]
+    narrow: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contact", _vec(self.contact, 3, "push contact"))
         object.__setattr__(self, "displacement", _vec(self.displacement, 2, "push displacement"))
+        if not isinstance(self.narrow, bool | np.bool_):
+            raise ValueError(f"push narrow must be True or False, got {self.narrow!r}")
+        object.__setattr__(self, "narrow", bool(self.narrow))
 
     @property
     def length(self) -> float:
         return math.hypot(*self.displacement)
 
     def to_dict(self) -> dict:
-        return {"type": "push", **{k: list(v) for k, v in asdict(self).items()}}
+        return {
+            "type": "push",
+            "contact": list(self.contact),
+            "displacement": list(self.displacement),
+            "narrow": self.narrow,
+        }
 
 
 @dataclass(frozen=True)
@@ -135,7 +150,7 @@ class Pivot:
 
 def action_from_dict(d: dict) -> Push | Grasp | Pivot:
     if d.get("type") == "push":
-        return Push(tuple(d["contact"]), tuple(d["displacement"]))
+        return Push(tuple(d["contact"]), tuple(d["displacement"]), d.get("narrow", False))
     if d.get("type") == "grasp":
         return Grasp(tuple(d["contact"]), tuple(d["euler"]))
     if d.get("type") == "pivot":
