@@ -263,13 +263,8 @@ def _strip_along_the_wall(wall):
     f = wall.feature("wall")
     a = np.asarray(f.approach)[:2]
     along = np.array([-a[1], a[0]])
-    obj = object_from_parts(
-        [trimesh.creation.box((0.16, 0.07, 0.008))],
-        category="phone",
-        name="strip",
-        density=1300.0,
-        hard=True,
-    )
+    strip = trimesh.creation.box((0.16, 0.07, 0.008))
+    obj = object_from_parts([strip], category="phone", name="strip", density=1300.0, hard=True)
     centre = np.asarray(f.entry[:2]) - a * (0.035 + 0.002) - along * 0.05
     half_yaw = math.atan2(along[1], along[0]) / 2
     quat = (math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw))

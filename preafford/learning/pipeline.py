@@ -219,10 +219,16 @@ CPU_RELAY = RelayConfig(verify_successes=True, strand_check=True)
 #: 0.5 by the Table III sweep (the paper's 0.8 sends most easy objects into a push), three
 #: camera views per closed-loop step, the grasp check from two fresh views and the
 #: collision check through the dive against the scene as a height field (solid_check),
-#: and the second fall check on the quasi-static push model at 0.03 m (turn_fall_margin).
-#: The step limit and the grasp choice are PolicyConfig's defaults, chosen the same way.
+#: the second fall check on the quasi-static push model at 0.03 m (turn_fall_margin) and
+#: the narrow push where only it is clear (narrow_pushes). The step limit and the grasp
+#: choice are PolicyConfig's defaults, chosen the same way.
 CPU_POLICY = PolicyConfig(
-    theta_g=0.5, views=3, verify_views=2, solid_check=True, turn_fall_margin=0.03
+    theta_g=0.5,
+    views=3,
+    verify_views=2,
+    solid_check=True,
+    turn_fall_margin=0.03,
+    narrow_pushes=True,
 )
 #: The paper's heads: one hidden layer of 128, the world-aligned frame, the L1 critic
 #: (the grasp critic is a BCE classifier either way).

@@ -13,7 +13,9 @@ and moves it sideways. This model follows the object as the push primitive moves
   :func:`mass_centre`, about which it turns (Lee & Cutkosky 1991; Lynch, Maekawa & Tanie
   1992);
 - the closed fingers' leading face (``2 * finger_thickness`` wide across the push) and the
-  palm's (``palm_size[1]`` wide, ``(palm_size[0] - finger_width) / 2`` ahead of it) meet
+  palm's (``palm_size[1]`` wide, ``(palm_size[0] - finger_width) / 2`` ahead of it; for a
+  narrow push ``finger_width`` and ``palm_size[0]`` wide, the palm ``palm_size[1] / 2 -
+  finger_thickness`` ahead) meet
   the first footprint cell whose observed top reaches above their lower edge, with
   Coulomb friction FACE_FRICTION; after that first touch the face moves ``|dx|`` on, as
   the primitive does;
@@ -44,7 +46,8 @@ from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.sim.primitives import push_lead, push_start
 
 #: The footprint is read on a horizontal grid of this cell (m): every cell that holds an
-#: observed point presses on the support alike, wherever the camera saw it densely.
+#: observed point presses on the support by its column's height, however densely the
+#: camera saw it.
 FOOTPRINT_CELL = 0.005
 #: A footprint cell's solid column is at least this tall (m), so that a cell seen only at
 #: the object's lowest height (a thin object's top face) still weighs.

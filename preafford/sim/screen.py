@@ -11,11 +11,12 @@ things seen in the points make it unsafe, and each is checked:
   observed points (it would start inside, or land on, the scene or the object);
 - ``"path_collides"``: the volume it sweeps while sliding holds observed scene points (it
   would press a wall, a ramp or a step: the collision the primitive flags);
-- ``"falls"``: the object's centroid, carried ``|dx|`` along the push, lands less than
-  SUPPORT_MARGIN inside the support seen around it (the 2-D convex hull of the observed
-  scene points near the object's height, holding a disc of that radius around where
-  the centroid rests: it rests there, on support the object hides): pushed past an
-  edge, the object tips off. With a ``turn_margin`` the centroid is also carried by
+- ``"falls"``: the object's centre of mass (estimated from its observed points,
+  :func:`preafford.sim.push_model.mass_centre`), carried ``|dx|`` along the push, lands
+  less than SUPPORT_MARGIN inside the support seen around it (the 2-D convex hull of the
+  observed scene points near the object's height, holding a disc of that radius around
+  where the centre rests: it rests there, on support the object hides): pushed past an
+  edge, the object tips off. With a ``turn_margin`` the centre is also carried by
   the quasi-static push model (:mod:`preafford.sim.push_model`), which turns the object
   as well: an off-centre push along an edge carries it sideways, over the edge.
 - ``"drops"`` (``drop_check``): a pit is seen beside the object (scene points more than
@@ -180,16 +181,15 @@ def solid_below(points: np.ndarray, floor: float, step: float = SOLID_STEP) -> n
     return np.vstack([points, copies])
 
 
-def support_hull(
+def beyond_support(
     scene_points: np.ndarray,
     bottom: float,
     start: np.ndarray,
     target: np.ndarray,
     margin: float = 0.0,
-) -> np.ndarray | None:
-    """The convex hull of the support seen around ``start`` and ``target`` (xy) as its
-    facets' rows (normal x, normal y, offset; ``normal . x + offset <= 0`` inside), or None
-    when too little support is seen to tell.
+) -> float:
+    """How far (m) ``target`` (xy) lies outside the convex hull of the support seen around
+    ``start`` and ``target`` (< 0: inside; -inf: too little support seen to tell).
 
     ``start`` is where the object's centre rests, so the support reaches at least
     ``margin`` around it (the hull holds a disc of that radius there): an object that
@@ -201,30 +201,17 @@ def support_hull(
     dist = np.minimum(np.linalg.norm(band - start, axis=1), np.linalg.norm(band - target, axis=1))
     near = band[dist < SUPPORT_RADIUS]
     if len(near) < MIN_SUPPORT_POINTS:
-        return None
+        return -math.inf
     if margin > 0.0:  # an octagon around the disc: its sides ``margin`` from ``start``
         turns = np.arange(8) * (math.pi / 4)
         ring = margin / math.cos(math.pi / 8) * np.stack([np.cos(turns), np.sin(turns)], 1)
         near = np.vstack([near, start + ring])
     try:
-        return ConvexHull(near).equations
+        hull = ConvexHull(near)
     except QhullError:  # all points on a line: nothing to tell inside from outside
-        return None
-
-
-def beyond_support(
-    scene_points: np.ndarray,
-    bottom: float,
-    start: np.ndarray,
-    target: np.ndarray,
-    margin: float = 0.0,
-) -> float:
-    """How far (m) ``target`` (xy) lies outside :func:`support_hull` (< 0: inside; -inf:
-    too little support seen to tell)."""
-    facets = support_hull(scene_points, bottom, start, target, margin)
-    if facets is None:
         return -math.inf
-    return float(np.max(facets[:, :2] @ target + facets[:, 2]))
+    # Hull facets: normal . x + offset <= 0 inside; the distance outside is the max.
+    return float(np.max(hull.equations[:, :2] @ target + hull.equations[:, 2]))
 
 
 def _carry_steps(obj_points: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
@@ -493,18 +480,19 @@ def push_hazard(
 ) -> str:
     """The first hazard (one of HAZARDS) the observation shows for this push (``narrow``:
     a narrow push, see :class:`preafford.sim.state.Push`), or "";
-    ``support_margin`` (m) is how far inside the seen support the carried centroid must
-    land (see SUPPORT_MARGIN), plus ``support_margin_growth`` (m per m) times the push's
-    length (a longer push turns the object further from where its centroid is carried),
-    ``drop_margin`` (m) how far short of a pit's lip it must
-    stay (DROP_MARGIN), ``jam_margin`` (m) how far from a wall's face the carried object
-    must end when the push brings it closer (:func:`wall_clearance`; 0: it may end
-    touching it); ``drop_check`` / ``jam_check`` False skip ``"drops"`` / ``"jams"``;
-    ``camera`` (the observing camera's position) lets the drop check tell empty space the
-    camera saw through from hidden support (:func:`drop_beyond`). With ``turn_margin``
-    (m) a push also "falls" when the centroid of the object's points carried by the
-    quasi-static push model (:func:`preafford.sim.push_model.push_motion`: turned as well
-    as shifted) lands less than that inside the seen support."""
+    ``support_margin`` (m) is how far inside the seen support the carried centre of mass
+    (:func:`preafford.sim.push_model.mass_centre`) must land (see SUPPORT_MARGIN), plus
+    ``support_margin_growth`` (m per m) times the push's length (a longer push turns the
+    object further from where its centre is carried), ``drop_margin`` (m) how far short
+    of a pit's lip it must stay (DROP_MARGIN), ``jam_margin`` (m) how far from a wall's
+    face the carried object must end when the push brings it closer
+    (:func:`wall_clearance`; 0: it may end touching it); ``drop_check`` / ``jam_check``
+    False skip ``"drops"`` / ``"jams"``; ``camera`` (the observing camera's position) lets
+    the drop check tell empty space the camera saw through from hidden support
+    (:func:`drop_beyond`). With ``turn_margin`` (m) a push also "falls" when the centre of
+    mass carried by the quasi-static push model
+    (:func:`preafford.sim.push_model.push_motion`: turned as well as shifted) lands less
+    than that inside the seen support."""
     obj, scene, c, u, length = _parse(points, is_object, contact, displacement, "push")
     # The primitive's own start rule, on the observed object points; the fingers' leading
     # face is then ``gap`` behind the object.
