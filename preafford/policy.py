@@ -239,8 +239,8 @@ class PolicyConfig:
     #: execute it so when that is clear. The wide palm is what stops every push of a
     #: narrow object lying against a wall: along the wall it runs into it, and away from
     #: it the fingers cannot get behind the object. The push keeps its C1 score (C1 does
-    #: not see the gripper's turn). The shipped policy.json sets True: 278 of 405 on three
-    #: validation seeds against 265 (README, Evaluation, "The narrow push").
+    #: not see the gripper's turn). The shipped policy.json sets True: 554 of 810 on six
+    #: validation seeds against 527 (README, Evaluation, "The narrow push").
     narrow_pushes: bool = False
     #: The closed loop executes at most this much (m) of each push, along its direction,
     #: and then observes and plans again (a receding horizon; not in the paper, whose loop
