@@ -87,9 +87,13 @@ def footprint(obj_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The observed points' footprint: one point per FOOTPRINT_CELL grid cell (the first
     in it, xy) and the highest observed height in the cell."""
     keys = np.floor(obj_points[:, :2] / FOOTPRINT_CELL).astype(np.int64)
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    keys -= keys.min(axis=0)
+    # One integer per cell, in the row order of the (x, y) pairs: np.unique over rows
+    # (axis=0) gives the same cells ~8x slower, and the screen reads them for every push.
+    flat = keys[:, 0] * (int(keys[:, 1].max()) + 1) + keys[:, 1]
+    _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
     top = np.full(len(first), -np.inf)
-    np.maximum.at(top, inverse.ravel(), obj_points[:, 2])
+    np.maximum.at(top, inverse, obj_points[:, 2])
     return obj_points[first, :2], top
 
 
