@@ -177,6 +177,34 @@ def test_state_penetrating_the_table_is_rejected(edge_scene, tablet):
         push(edge_scene, tablet, ObjectState((0.0, 0.0, 0.74)), Push((0.0, 0.0, 0.745), (0.1, 0.0)))
 
 
+def test_a_state_at_rest_that_physx_first_reads_as_penetrating_is_kept():
+    # A state an evaluation push left at rest (seed 33, multi scene 6325): a switch's base
+    # plate lying at the wall's end. On a fresh world's first step PhysX reads it 714 mm
+    # into the wall and throws it 0.7 m; 0.1 mm higher it reads clear.
+    from preafford.geometry import EVAL_SHAPE_OFFSET, make_object
+    from preafford.sim.primitives import MAX_START_PENETRATION, _check_state
+    from preafford.sim.world import World
+
+    scene, obj = make_scene("multi", 6325), make_object("switch", EVAL_SHAPE_OFFSET + 33000)
+    state = ObjectState(
+        (-0.48310938477516174, 0.24610060453414917, 0.7545550465583801),
+        (0.3146488661756321, -1.0632690267638715e-08, -1.854277795158831e-08, 0.9492081389318091),
+    )
+    raw = World(scene, obj, state)
+    raw.step()
+    assert raw.contacts().max_penetration_object_env > MAX_START_PENETRATION, (
+        "this state no longer meets the spurious first contact: pick another"
+    )
+    world = World(scene, obj, state)
+    _check_state(world, state)
+    assert np.linalg.norm(world.object_entity.pose.p - np.array(state.position)) < 1e-3
+    # A push from it runs (it raised before) and does not throw the object.
+    contact = world.object_entity.pose.p + np.array([0.0, 0.0, 0.002])
+    after, outcome = push(scene, obj, state, Push(tuple(contact), (0.0, -0.05)))
+    assert not outcome.flags.blew_up
+    assert np.linalg.norm(np.array(after.position) - np.array(state.position)) < 0.2
+
+
 _SUBPROCESS = """
 import json, sys
 sys.path.insert(0, {root!r})

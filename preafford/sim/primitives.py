@@ -44,7 +44,7 @@ from preafford.config import DEFAULT_SIM, SimConfig
 from preafford.geometry.objects import ObjectSpec
 from preafford.geometry.scenes import SceneSpec
 from preafford.sim.state import Grasp, ObjectState, Pivot, Push
-from preafford.sim.world import World, off_scene, support_floor_z
+from preafford.sim.world import World, off_scene, pose_of, support_floor_z
 
 #: Largest tilt (rad) of a dropped object (the paper's "small tilt").
 PLACE_MAX_TILT = math.radians(5.0)
@@ -54,6 +54,9 @@ PLACE_DROP_HEIGHT = 0.005
 PLACE_NEAR_DISTANCE = (0.02, 0.15)
 #: Objects penetrating the environment deeper than this (m) are rejected as invalid states.
 MAX_START_PENETRATION = 0.005
+#: How far (m) a state is lifted when its first contact reads as a deep penetration
+#: (_check_state): far below MAX_START_PENETRATION, so a real one still reads as one.
+REST_LIFT = 1e-4
 #: Contact queries run every this many steps (they cost about as much as a step).
 CONTACT_EVERY = 4
 #: Where the gripper waits out of the way (far above the scene, pointing down).
@@ -416,13 +419,26 @@ def _start_collides(world: World, runner: _Runner, max_pen: float) -> bool:
 
 
 def _check_state(world: World, state: ObjectState) -> None:
+    """Step once and reject a state that penetrates the scene. A state at rest can read as
+    deeply penetrating on a fresh world's first step, where PhysX's first contact between
+    the object and a box meets faces coplanar with the one it rests on (measured: a
+    switch's base plate lying at a wall's end read 714 mm into the wall, and the step
+    threw it 0.7 m; 0.1 mm higher it read 0.0): such a reading is retried once with the
+    object REST_LIFT higher, and the state rejected only if it persists."""
     world.step()
-    c = world.contacts()
-    if c.max_penetration_object_env > MAX_START_PENETRATION:
-        raise ValueError(
-            f"object state {state.position} penetrates the scene by "
-            f"{c.max_penetration_object_env * 1000:.1f} mm: place the object with place() first"
-        )
+    depth = world.contacts().max_penetration_object_env
+    if depth > MAX_START_PENETRATION:
+        lifted = pose_of(state)
+        lifted.p = lifted.p + np.array([0.0, 0.0, REST_LIFT], np.float32)
+        world.object_entity.set_pose(lifted)
+        world.body.set_linear_velocity(np.zeros(3))
+        world.body.set_angular_velocity(np.zeros(3))
+        world.step()
+        if world.contacts().max_penetration_object_env > MAX_START_PENETRATION:
+            raise ValueError(
+                f"object state {state.position} penetrates the scene by "
+                f"{depth * 1000:.1f} mm: place the object with place() first"
+            )
 
 
 def _fell_off(world: World, scene: SceneSpec, cfg: SimConfig) -> bool:
