@@ -419,12 +419,12 @@ def _start_collides(world: World, runner: _Runner, max_pen: float) -> bool:
 
 
 def _check_state(world: World, state: ObjectState) -> None:
-    """Step once and reject a state that penetrates the scene. A state at rest can read as
-    deeply penetrating on a fresh world's first step, where PhysX's first contact between
-    the object and a box meets faces coplanar with the one it rests on (measured: a
-    switch's base plate lying at a wall's end read 714 mm into the wall, and the step
-    threw it 0.7 m; 0.1 mm higher it read 0.0): such a reading is retried once with the
-    object REST_LIFT higher, and the state rejected only if it persists."""
+    """Step once and reject a state that penetrates the scene. PhysX's first contacts on a
+    fresh world can read a state at rest as deeply penetrating (measured: a switch's base
+    plate that a push left lying at a wall's end, its underside level with the wall's,
+    read 714 mm into the wall, and the step threw it 0.7 m; 0.1 mm higher it read 0.0):
+    such a reading is retried once with the object REST_LIFT higher, and the state is
+    rejected only if it persists."""
     world.step()
     depth = world.contacts().max_penetration_object_env
     if depth > MAX_START_PENETRATION:
