@@ -146,9 +146,10 @@ class PolicyConfig:
     #: The tilt (rad) of the grasp choice's robustness test.
     grasp_choice_tilt: float = 0.15
     #: Pushes of the closed loop before the grasp is tried anyway (the paper sets no
-    #: limit; 40 since 2026-12-25, chosen on three validation seeds with the shipped
-    #: weights and screen, see the README's Evaluation; 20 before, 12 before that).
-    max_steps: int = 40
+    #: limit; 60 since the evening of 2026-12-25, chosen on three validation seeds with
+    #: the shipped weights and screen, see the README's Evaluation; 40 that morning, 20
+    #: before, 12 before that).
+    max_steps: int = 60
     #: Grasp instead of pushing when the best push's C1 score (its predicted rise of
     #: c2_hat, eq. 8) is below this: no push is expected to help, and a push can only
     #: lose the object. None: the paper's rule (push whenever c2_hat < theta_g).
