@@ -331,6 +331,10 @@ class Controller:
         self._push_narrow = False
         self._last_step: StepResult | None = None
         self._obs_count = 0
+        # The selected push's screen verdict and predicted motion, for the inputs they were
+        # computed from: view() is called on every UI event and both cost a push model run.
+        self._preview_key: tuple | None = None
+        self._preview: tuple[str | None, PushMotion | None] = (None, None)
         if recording is not None:
             self.open_recording(recording)
         else:
@@ -892,12 +896,7 @@ class Controller:
                 f"after step {s.index}: {s.type} ({s.source})" for s in self._session.steps
             )
             browse = BrowseInfo(self._session.path, labels, self._browse_position)
-        hazard = prediction = None
-        if self._selection is not None and self._push_vector is not None and top.obs is not None:
-            point, vector, narrow = self._selection.point, self._push_vector, self._push_narrow
-            hazard = self.policy.push_hazard(top.obs, point, vector, narrow=narrow)
-            held = top.obs.points[top.obs.is_object]
-            prediction = push_motion(held, point, vector, narrow=narrow)
+        hazard, prediction = self._push_preview(top.obs)
         return WorldView(
             version=self._version,
             world_id=self._world_id,
@@ -928,6 +927,23 @@ class Controller:
             browse=browse,
             last_step=self._last_step,
         )
+
+    def _push_preview(self, obs: Observation | None) -> tuple[str | None, PushMotion | None]:
+        """(screen verdict, predicted motion) of the selected push on ``obs``; (None, None)
+        without one. Computed once per selection, push and observation."""
+        if self._selection is None or self._push_vector is None or obs is None:
+            return None, None
+        point, vector, narrow = self._selection.point, self._push_vector, self._push_narrow
+        # The key holds obs and the policy themselves, so that their ids cannot be reused.
+        key = (obs, self.policy, tuple(np.asarray(point, float)), vector, narrow)
+        cached = self._preview_key
+        if cached is None or not (
+            cached[0] is obs and cached[1] is self.policy and cached[2:] == key[2:]
+        ):
+            hazard = self.policy.push_hazard(obs, point, vector, narrow=narrow)
+            motion = push_motion(obs.points[obs.is_object], point, vector, narrow=narrow)
+            self._preview_key, self._preview = key, (hazard, motion)
+        return self._preview
 
     @property
     def recording_path(self) -> Path | None:

@@ -385,6 +385,36 @@ def test_a_narrow_push_is_screened_run_recorded_and_replayed_narrow(ctl):
     assert report.ok and report.max_position_deviation == 0.0, report.format()
 
 
+def test_the_selected_pushs_preview_is_computed_once_per_push(ctl, monkeypatch):
+    """view() runs on every UI event: the screen's verdict and the push model's motion of
+    the selected push are computed once, and again only when the push or the state
+    changes."""
+    calls = []
+    screen = ctl.policy.push_hazard
+
+    def counted(*args, **kwargs):
+        calls.append(args[2:])
+        return screen(*args, **kwargs)
+
+    monkeypatch.setattr(ctl.policy, "push_hazard", counted)
+    index, vec = push_through_centre(ctl)
+    ctl.select_index(index)
+    ctl.set_push_vector(*vec)  # selecting a point screens its proposals as well
+    calls.clear()
+    first = ctl.view()
+    for _ in range(3):
+        again = ctl.view()
+        assert again.push_hazard == first.push_hazard
+        assert again.push_prediction is first.push_prediction
+    assert calls == []  # the verdict of set_push_vector's own view is reused
+    moved = ctl.set_push_vector(vec[0] * 0.5, vec[1] * 0.5)
+    assert len(calls) == 1 and moved.push_prediction is not first.push_prediction
+    # A shorter push through the centre carries the object a shorter way.
+    assert np.hypot(*moved.push_prediction.shift) < np.hypot(*first.push_prediction.shift)
+    ctl.push()
+    assert ctl.view().push_hazard is None and ctl.view().push_prediction is None
+
+
 def test_a_recording_can_be_browsed_and_resumed_in_a_new_recording(policy, tmp_path):
     with Controller(policy, "edge", "tablet", 0, recordings_dir=tmp_path) as c:
         first = do_push(c)

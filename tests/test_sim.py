@@ -173,7 +173,9 @@ def test_invalid_actions_raise_with_a_reason(edge_scene, tablet, action, message
 
 
 def test_state_penetrating_the_table_is_rejected(edge_scene, tablet):
-    with pytest.raises(ValueError, match="penetrates the scene"):
+    with pytest.raises(
+        ValueError, match=r"penetrates the scene by [\d.]+ mm \([\d.]+ mm before a [\d.]+ mm lift\)"
+    ):
         push(edge_scene, tablet, ObjectState((0.0, 0.0, 0.74)), Push((0.0, 0.0, 0.745), (0.1, 0.0)))
 
 

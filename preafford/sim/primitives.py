@@ -434,10 +434,12 @@ def _check_state(world: World, state: ObjectState) -> None:
         world.body.set_linear_velocity(np.zeros(3))
         world.body.set_angular_velocity(np.zeros(3))
         world.step()
-        if world.contacts().max_penetration_object_env > MAX_START_PENETRATION:
+        retried = world.contacts().max_penetration_object_env
+        if retried > MAX_START_PENETRATION:
             raise ValueError(
                 f"object state {state.position} penetrates the scene by "
-                f"{depth * 1000:.1f} mm: place the object with place() first"
+                f"{retried * 1000:.1f} mm ({depth * 1000:.1f} mm before a "
+                f"{REST_LIFT * 1000:.1f} mm lift): place the object with place() first"
             )
 
 
