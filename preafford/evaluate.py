@@ -524,20 +524,19 @@ PAPER_TABLE2 = {
 
 
 def markdown_table2(t2: dict, scenes: Iterable[str] = SCENES) -> str:
+    """Success % per setting (rows) and split x scene (columns): the paper's train and test
+    halves, then any other split the table holds (``custom``: --object-dir categories
+    that are in neither of the paper's splits)."""
     cols = [*scenes, "avg"]
-    head = (
-        "| Setting | "
-        + " | ".join(f"train {c}" for c in cols)
-        + " | "
-        + " | ".join(f"test {c}" for c in cols)
-        + " |"
-    )
-    lines = [head, "|" + "---|" * (1 + 2 * len(cols))]
+    others = sorted({sp for row in t2.values() for sp in row} - {"train", "test"})
+    splits = ["train", "test", *others]
+    head = "| Setting | " + " | ".join(f"{sp} {c}" for sp in splits for c in cols) + " |"
+    lines = [head, "|" + "---|" * (1 + len(splits) * len(cols))]
     for setting, label in SETTING_LABELS.items():
         if setting not in t2:
             continue
         cells = []
-        for split in ("train", "test"):
+        for split in splits:
             row = t2[setting].get(split, {})
             cells += [f"{100 * row[c]['rate']:.1f}" if c in row else "-" for c in cols]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
@@ -624,6 +623,25 @@ def object_dir_categories(root: Path) -> list[tuple[str, str, str, str]]:
     return out
 
 
+def check_object_files(entries: Iterable[tuple[str, str, str, str]]) -> None:
+    """Load every mesh of :func:`object_dir_categories` once, as the episodes will (which
+    also fills the convex decomposition cache they read), and refuse the evaluation with
+    every unreadable file named, before any episode runs."""
+    from preafford.geometry.meshes import load_object
+
+    bad = []
+    for _, hardness, category, path in entries:
+        try:
+            load_object(path, category, hard=hardness == "hard")
+        except (ValueError, OSError) as exc:
+            bad.append(f"  {exc}" if path in str(exc) else f"  {path}: {exc}")
+    if bad:
+        raise ValueError(
+            f"{len(bad)} mesh file(s) under --object-dir cannot be evaluated (fix or remove "
+            "them):\n" + "\n".join(bad)
+        )
+
+
 def default_settings(model: str | None = None) -> list[str]:
     """Every setting of SETTING_LABELS; the pivot one only when the model has a pivot
     module."""
@@ -662,9 +680,11 @@ def evaluate(
 
     theta = policy_config(model).theta_g  # Table II runs at the model's own theta_g
     if object_dir is not None:
+        entries = object_dir_categories(object_dir)
+        check_object_files(entries)
         specs = [
             TrialSpec("table2", s, split, hard, cat, sc, i, theta_g=theta, object_file=f)
-            for (split, hard, cat, f) in object_dir_categories(object_dir)
+            for (split, hard, cat, f) in entries
             for s in settings
             for sc in scenes
             for i in range(k)

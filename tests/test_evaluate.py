@@ -144,6 +144,47 @@ def test_evaluate_writes_consistent_tables_and_resumes(tiny_policy, tmp_path):
     assert again["table2"] == report["table2"]
 
 
+def test_evaluate_runs_meshes_from_an_object_dir_and_refuses_broken_ones(tiny_policy, tmp_path):
+    """--object-dir: one folder per category; a paper category keeps its split, any other
+    is "custom"; a file that cannot be loaded stops the run before any episode, named."""
+    import trimesh
+
+    root = tmp_path / "objects"
+    (root / "tablet").mkdir(parents=True)
+    (root / "crate").mkdir()
+    trimesh.creation.box((0.24, 0.17, 0.009)).export(root / "tablet" / "slab.obj")
+    trimesh.creation.box((0.10, 0.08, 0.06)).export(root / "crate" / "small.stl")
+    (root / "crate" / "notes.txt").write_text("not a mesh: ignored")
+    out = tmp_path / "eval"
+    kw = dict(k=1, workers=1, scenes=["edge"], settings=["no_pregrasp", "preafford"])
+    report = evaluate(out, str(tiny_policy), table3_k=0, object_dir=root, progress=False, **kw)
+    lines = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
+    keys = [json.loads(r["key"]) for r in lines if "key" in r]
+    assert len(keys) == 4  # 2 settings x 2 meshes x 1 scene x k
+    assert {k["object_file"] for k in keys} == {
+        str(root / "tablet" / "slab.obj"),
+        str(root / "crate" / "small.stl"),
+    }
+    assert all(r["ended"] != "error" for r in lines if "ended" in r)
+    t2 = report["table2"]
+    for setting in ("no_pregrasp", "preafford"):
+        assert set(t2[setting]) == {"train", "custom"}
+        assert t2[setting]["train"]["avg"]["trials"] == 1
+        assert t2[setting]["custom"]["avg"]["trials"] == 1
+    cats = json.loads((out / "categories.json").read_text())
+    assert set(cats["preafford"]["train"]) == {"tablet"}
+    assert set(cats["preafford"]["custom"]) == {"crate"}
+    assert "custom edge" in report["markdown2"] and "train edge" in report["markdown2"]
+    assert "table3.json" not in {p.name for p in out.iterdir()}
+
+    (root / "crate" / "broken.stl").write_bytes(b"\x00\xff" * 100)
+    fresh = tmp_path / "eval2"
+    with pytest.raises(ValueError, match=r"1 mesh file\(s\) under --object-dir") as err:
+        evaluate(fresh, str(tiny_policy), table3_k=0, object_dir=root, progress=False, **kw)
+    assert "broken.stl" in str(err.value) and "small.stl" not in str(err.value)
+    assert not (fresh / "trials.jsonl").exists()
+
+
 def test_evaluate_rejects_unknown_scenes_and_settings(tiny_policy, tmp_path):
     with pytest.raises(ValueError, match="unknown scenes"):
         evaluate(tmp_path, str(tiny_policy), k=1, scenes=["moon"], progress=False)

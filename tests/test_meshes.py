@@ -345,6 +345,12 @@ def _all_nan(p):
     return str(p)
 
 
+def _partly_nan(p):
+    # A tetrahedron with one NaN vertex: the one face left is a flat triangle.
+    p.write_text("v 0 0 0\nv nan 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    return str(p)
+
+
 ERROR_CASES = {
     "empty": ("e.obj", lambda p: _raw(p, b""), "empty"),
     "garbage_obj": ("g.obj", lambda p: _raw(p, bytes(range(256)) * 8), "empty"),
@@ -354,6 +360,7 @@ ERROR_CASES = {
     "collinear": ("line.obj", _collinear, "collinear"),
     "coplanar": ("flat.obj", _coplanar, "coplanar"),
     "nan": ("nan.obj", _all_nan, "non-finite"),
+    "partly_nan": ("pnan.obj", _partly_nan, "3 of 4 faces touch a non-finite"),
     "5mm": ("tiny.obj", lambda p: _write(trimesh.creation.box([0.005] * 3), p), "too small"),
     "3m": ("huge.obj", lambda p: _write(trimesh.creation.box([3.0, 1, 1]), p), "too large"),
     "2m_in_mm": (

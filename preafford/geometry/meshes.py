@@ -295,12 +295,23 @@ def _repair(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
     if f.min() < 0 or f.max() >= len(v):
         raise ValueError(f"{label}: faces index vertices that do not exist")
     finite = np.all(np.isfinite(v), axis=1)
+    dropped = 0
     if not finite.all():
-        f = f[finite[f].all(axis=1)]
+        kept = finite[f].all(axis=1)
+        dropped = int((~kept).sum())
+        f = f[kept]
         if len(f) == 0:
             raise ValueError(f"{label}: every face touches a non-finite (NaN/inf) vertex")
     used = np.unique(f)
-    _check_not_flat(v[used], label)
+    try:
+        _check_not_flat(v[used], label)
+    except ValueError as exc:
+        if not dropped:
+            raise
+        raise ValueError(
+            f"{exc} ({dropped} of {dropped + len(f)} faces touch a non-finite (NaN/inf) vertex "
+            "and were dropped)"
+        ) from None
 
     mesh = trimesh.Trimesh(v, f, process=False)
     mesh.remove_unreferenced_vertices()
