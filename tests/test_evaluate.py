@@ -159,13 +159,13 @@ def test_evaluate_runs_meshes_from_an_object_dir_and_refuses_broken_ones(tiny_po
     kw = dict(k=1, workers=1, scenes=["edge"], settings=["no_pregrasp", "preafford"])
     report = evaluate(out, str(tiny_policy), table3_k=0, object_dir=root, progress=False, **kw)
     lines = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
-    keys = [json.loads(r["key"]) for r in lines if "key" in r]
+    keys = [json.loads(r["key"]) for r in lines]
     assert len(keys) == 4  # 2 settings x 2 meshes x 1 scene x k
     assert {k["object_file"] for k in keys} == {
         str(root / "tablet" / "slab.obj"),
         str(root / "crate" / "small.stl"),
     }
-    assert all(r["ended"] != "error" for r in lines if "ended" in r)
+    assert all(r["ended"] != "error" for r in lines)
     t2 = report["table2"]
     for setting in ("no_pregrasp", "preafford"):
         assert set(t2[setting]) == {"train", "custom"}
