@@ -91,6 +91,8 @@ SETTINGS = (*PAPER_SETTINGS, *(f"{b}{LOOP_SUFFIX}" for b in LOOP_BASELINES), PIV
 #: Accepted fall margins (m): negative lets the carried centroid land that far outside
 #: the seen support; beyond these the screen would pass every push or none.
 FALL_MARGIN_RANGE = (-0.1, 0.2)
+#: Largest PolicyConfig.object_floor_radius (m): wider than any object's footprint.
+OBJECT_FLOOR_RADIUS_MAX = 0.5
 #: Accepted tilts (rad) of the grasp choice's robustness test (beyond a quarter turn a
 #: tilted grasp is another grasp).
 GRASP_TILT_RANGE = (0.0, math.pi / 4)
@@ -169,6 +171,14 @@ class PolicyConfig:
     #: wall or a slot's lip on the way, short of the material. Measured on collected
     #: grasp trials (README, Inference).
     solid_check: bool = False
+    #: With solid_check, the seen object is read as solid too: each observed object point
+    #: near the grasp is the top of a column down to the lowest observed object point
+    #: within this horizontal radius (m) of it (a local height field; not in the paper).
+    #: The camera does not see the object's far faces, and a finger swept into one shoves
+    #: a light object away before the pads close (the caps' failed grasps at c2_hat >=
+    #: theta_g, README, Inference). The radius keeps a tilted or overhanging part's
+    #: column short of the air under it. None: the object's seen surface points only.
+    object_floor_radius: float | None = None
     #: Use the pivot module (the wall pivot, an extension, not in the paper) when the
     #: policy has one: its best pivot (top n1 object points by A3, m1 proposals of P3
     #: each, best by C3) is a candidate as pivot_rule says (C1 and C3 learn the same
@@ -343,6 +353,18 @@ class PolicyConfig:
                 f"PolicyConfig.max_push_step must be a length in metres > 0 or None, "
                 f"got {self.max_push_step}"
             )
+        radius = self.object_floor_radius
+        if radius is not None:
+            if not (math.isfinite(radius) and 0.0 < radius <= OBJECT_FLOOR_RADIUS_MAX):
+                raise ValueError(
+                    "PolicyConfig.object_floor_radius must be None (off) or a radius in metres "
+                    f"in (0, {OBJECT_FLOOR_RADIUS_MAX}], e.g. 0.08; got {radius}"
+                )
+            if not (self.collision_check and self.solid_check):
+                raise ValueError(
+                    "PolicyConfig.object_floor_radius extends the solid check: set "
+                    "collision_check=True and solid_check=True too, or object_floor_radius=None"
+                )
         if self.min_push_gain is not None and not math.isfinite(self.min_push_gain):
             raise ValueError(
                 f"PolicyConfig.min_push_gain must be a finite number or None, "
@@ -879,7 +901,9 @@ class PreAffordPolicy:
         if not self.config.collision_check:
             return scores
         solid = obs.is_object if self.config.solid_check else None
-        return scores * ~grasp_hits(obs.points, idx, euler, is_object=solid)
+        radius = self.config.object_floor_radius
+        hits = grasp_hits(obs.points, idx, euler, is_object=solid, object_floor_radius=radius)
+        return scores * ~hits
 
     def choose_grasp(self, obs: Observation, grasps: list[ScoredGrasp]) -> ScoredGrasp:
         """The grasp to execute from proposals sorted best first by C2: of the top

@@ -606,6 +606,107 @@ def test_swept_columns_counts_the_columns_dense_points_down_them_would_hit():
     assert 0 < (exact > 0).sum() < len(exact)  # both verdicts occur
 
 
+def test_swept_columns_end_at_their_floors():
+    """A column with a floor is the same as dense points down to that floor only."""
+    from scipy.spatial.transform import Rotation
+
+    from preafford.config import DEFAULT_SIM
+    from preafford.sim.gripper import swept_columns, swept_hits
+
+    rng = np.random.default_rng(4)
+    tops = np.c_[rng.uniform(-0.2, 0.2, (300, 2)), rng.uniform(-0.1, 0.1, 300)]
+    floors = tops[:, 2] - rng.uniform(0.0, 0.15, 300)
+    rot = Rotation.random(120, random_state=5).as_matrix()
+    origins = np.tile([0.0, 0.0, 0.03], (120, 1))
+    exact = swept_columns(DEFAULT_SIM.gripper, tops, rot, origins, 0.11, floors=floors)
+    steps = [np.arange(t[2], f - 1e-9, -0.001) for t, f in zip(tops, floors, strict=True)]
+    dense = np.vstack(
+        [np.c_[np.tile(t[:2], (len(z), 1)), z] for t, z in zip(tops, steps, strict=True)]
+    )
+    assert np.array_equal(exact > 0, swept_hits(DEFAULT_SIM.gripper, dense, rot, origins, 0.11) > 0)
+    endless = swept_columns(DEFAULT_SIM.gripper, tops, rot, origins, 0.11)
+    assert exact.sum() < endless.sum()  # the floors take columns out of the way
+
+
+def _grid(x, y, z) -> np.ndarray:
+    """Points on a grid over the given coordinate ranges (arrays or scalars)."""
+    return np.stack(np.meshgrid(x, y, z, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_the_grasp_check_reads_the_seen_object_as_solid_down_to_its_local_floor():
+    """A 0.10 m block seen from above and from one side, its face towards the gripper
+    hidden: a side grasp at its top edge, closing vertically, runs the lower finger into
+    that face (the caps' failed grasps). The seen points alone pass it; the object's
+    columns flag it. The raised end of a tilted slab stands on no column down to its low
+    end: a grasp under it stays clear."""
+    from preafford.sim.screen import grasp_hits
+    from preafford.sim.state import grasp_euler
+
+    side = grasp_euler((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))  # along +x, closing vertically
+    steps = np.arange(0.0, 0.1201, 0.005)
+    top = _grid(steps, np.arange(-0.06, 0.0601, 0.005), 0.10)
+    seen_side = _grid(steps, -0.06, np.arange(0.0, 0.1001, 0.005))  # the -y face
+    table = _grid(np.arange(-0.25, 0.3, 0.01), np.arange(-0.25, 0.25, 0.01), 0.0)
+    table = table[~((table[:, 0] > -0.01) & (np.abs(table[:, 1]) < 0.07))]
+    contact = np.array([[0.005, 0.0, 0.10]])
+    pts = np.vstack([contact, top, seen_side, table])
+    is_object = np.r_[np.ones(1 + len(top) + len(seen_side), bool), np.zeros(len(table), bool)]
+    euler = np.array([[side]])
+    assert not grasp_hits(pts, [0], euler, is_object=is_object)[0, 0]
+    assert grasp_hits(pts, [0], euler, is_object=is_object, object_floor_radius=0.08)[0, 0]
+
+    # A slab 0.3 m long tilted 20 degrees, its low end on the table, grasped at the
+    # raised end from beyond it (approach -x): under that end is air.
+    x = np.arange(0.0, 0.3001, 0.005)
+    slab = _grid(x, np.arange(-0.05, 0.0501, 0.005), 0.0)
+    slab[:, 2] = slab[:, 0] * math.tan(math.radians(20.0))
+    end = np.array([[0.295, 0.0, 0.295 * math.tan(math.radians(20.0))]])
+    pts = np.vstack([end, slab])
+    euler = np.array([[grasp_euler((-1.0, 0.0, 0.0), (0.0, 0.0, 1.0))]])
+    slab_only = np.ones(len(pts), bool)
+    assert not grasp_hits(pts, [0], euler, is_object=slab_only, object_floor_radius=0.08)[0, 0]
+
+
+def test_a_side_grasp_into_the_caps_hidden_face_is_flagged_with_the_object_read_solid():
+    """A cap seen from its camera's side, grasped at the crown's far rim from beyond it,
+    closing vertically: the lower finger runs into the crown's face the camera does not
+    see, and in the simulator the approach shoves the cap away before the fingers close
+    (it is not lifted at all). The solid check passes the grasp; the object's columns
+    (PolicyConfig.object_floor_radius) flag it, and the policy scores it 0."""
+    from preafford.geometry.objects import make_object
+    from preafford.policy import PolicyConfig, PreAffordPolicy
+    from preafford.sim.primitives import grasp, place
+    from preafford.sim.screen import grasp_hits
+    from preafford.sim.state import Grasp, grasp_euler
+
+    scene = make_scene("edge", seed=0, yaw=0.0)
+    cap = make_object("hat", 4)
+    state = place(scene, cap, seed=4)
+    obs = observe(scene, cap, state, 0)
+    pts, is_object = obs.points, obs.is_object
+    body = pts[is_object]
+    towards_camera = obs.camera_position[:2] - body[:, :2].mean(0)
+    u = towards_camera / np.linalg.norm(towards_camera)
+    crown_top = np.flatnonzero(is_object & (pts[:, 2] > body[:, 2].max() - 0.015))
+    i = int(crown_top[np.argmin(pts[crown_top, :2] @ u)])  # the rim far from the camera
+    euler = grasp_euler((u[0], u[1], 0.0), (0.0, 0.0, 1.0))
+
+    outcome = grasp(scene, cap, state, Grasp(tuple(pts[i]), euler))
+    shoved = np.subtract(outcome.state_after.position[:2], state.position[:2])
+    assert outcome.cause == "no_lift" and outcome.lift < 0.01
+    assert np.linalg.norm(shoved) > 0.03 and not outcome.approach_blocked
+
+    e = np.array([[euler]])
+    assert not grasp_hits(pts, [i], e, is_object=is_object)[0, 0]
+    assert grasp_hits(pts, [i], e, is_object=is_object, object_floor_radius=0.08)[0, 0]
+    policy = PreAffordPolicy.load(config=PolicyConfig(solid_check=True, object_floor_radius=0.08))
+    assert policy.score_grasps(obs, [i], e)[0, 0] == 0.0
+    with pytest.raises(ValueError, match="object_floor_radius must be None"):
+        PolicyConfig(solid_check=True, object_floor_radius=0.0)
+    with pytest.raises(ValueError, match="set collision_check=True and solid_check=True"):
+        PolicyConfig(object_floor_radius=0.08)
+
+
 def _top_grasp_points(scene_points):
     """A small object's top at the origin (the contact, index 0) and ``scene_points``."""
     obj = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0], [-0.01, -0.01, 0.0]])

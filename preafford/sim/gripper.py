@@ -254,12 +254,14 @@ def swept_columns(
     origins: np.ndarray,
     approach_distance: float,
     margin: float = 0.002,
+    floors: np.ndarray | float | None = None,
 ) -> np.ndarray:
     """How many solid columns the open gripper's volume enters while it approaches each
     pose: a column stands under each of ``tops`` (N, 3), a seen surface point taken as
-    the top of solid matter reaching down from it (a height field). Poses and the swept
-    volume as in :func:`swept_hits`; the test is exact for the boxes (no sampling down
-    the column). Returns (M,) counts."""
+    the top of solid matter reaching down from it (a height field), without end or down
+    to ``floors`` (world z, scalar or (N,)). Poses and the swept volume as in
+    :func:`swept_hits`; the test is exact for the boxes (no sampling down the column).
+    Returns (M,) counts."""
     tops = np.asarray(tops, np.float64)
     rot = np.asarray(rotations, np.float64)
     lo, hi = swept_boxes(cfg, approach_distance, margin)
@@ -278,5 +280,8 @@ def swept_columns(
     enter = np.where(fl, np.where(inside, -np.inf, np.inf), enter)
     leave = np.where(fl, np.where(inside, np.inf, -np.inf), leave)
     t_in = enter.max(-1)
+    if floors is not None:  # the column ends at its floor: t >= floor - top
+        depth = np.broadcast_to(np.asarray(floors, np.float64), tops.shape[:1]) - tops[:, 2]
+        t_in = np.maximum(t_in, depth[None, :, None])
     t_out = np.minimum(leave.min(-1), 0.0)
     return (t_in < t_out).any(-1).sum(-1)

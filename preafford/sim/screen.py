@@ -54,6 +54,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.ndimage import minimum_filter
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -88,6 +89,12 @@ SUPPORT_MARGIN = 0.02
 DROP_MARGIN = 0.04
 #: Fewer support points than this (none seen near the object) is not evidence of a fall.
 MIN_SUPPORT_POINTS = 8
+#: Grid cell (m) of the object's solid columns in the grasp check (:func:`object_columns`):
+#: half a finger's width, so every finger sweeping through the object meets one.
+OBJECT_COLUMN_CELL = 0.01
+#: Object columns shorter than this (m) are left out of the grasp check: a thin part's
+#: column is its seen surface, already checked.
+MIN_OBJECT_COLUMN = 0.01
 #: Points farther than this (m) from a grasp's contact are not collision-checked: the open
 #: gripper swept back along its approach from the pre-grasp pose reaches < 0.22 m from it.
 GRASP_CHECK_RADIUS = 0.25
@@ -571,12 +578,43 @@ def stranded(
     )
 
 
+def object_columns(obj_points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The seen object as solid columns: one under the highest point (C, 3) of each
+    OBJECT_COLUMN_CELL grid cell it was seen in, and where each ends (C,): the lowest
+    observed object point in the cells within ``radius`` (m). A floor for the
+    whole object would stand the raised end of a tilted object, or a part overhanging
+    an edge, on a column through the air under it."""
+    pts = np.asarray(obj_points, np.float64)
+    if not len(pts):
+        return np.zeros((0, 3)), np.zeros(0)
+    cell = OBJECT_COLUMN_CELL
+    keys = np.floor(pts[:, :2] / cell).astype(np.int64)
+    keys -= keys.min(axis=0)
+    shape = tuple(keys.max(axis=0) + 1)
+    low = np.full(shape, np.inf)
+    np.minimum.at(low, (keys[:, 0], keys[:, 1]), pts[:, 2])
+    # The lowest point of the cells whose centres lie within ``radius``: a disc filter.
+    r = int(radius // cell)
+    di, dj = np.mgrid[-r : r + 1, -r : r + 1]
+    disc = di**2 + dj**2 <= (radius / cell) ** 2
+    floor = minimum_filter(low, footprint=disc, mode="constant", cval=np.inf)
+    # Each cell's highest point stands for it (the last of its cell in height order).
+    flat = keys[:, 0] * shape[1] + keys[:, 1]
+    order = np.lexsort((pts[:, 2], flat))
+    last = order[np.r_[flat[order][1:] != flat[order][:-1], True]]
+    bottoms = floor[keys[last, 0], keys[last, 1]]
+    # A shorter column is the seen surface itself, which the check already reads.
+    tall = pts[last, 2] - bottoms > MIN_OBJECT_COLUMN
+    return pts[last[tall]], bottoms[tall]
+
+
 def grasp_hits(
     points: np.ndarray,
     contacts: np.ndarray,
     euler: np.ndarray,
     cfg: SimConfig = DEFAULT_SIM,
     is_object: np.ndarray | None = None,
+    object_floor_radius: float | None = None,
 ) -> np.ndarray:
     """Observed points (N, 3) in the volume the open gripper sweeps approaching each grasp:
     ``contacts`` (K,) point indices, ``euler`` (K, m, 3) xyz Euler angles in the points'
@@ -589,7 +627,12 @@ def grasp_hits(
     lip leaves the pads short of the material. Against that longer sweep each seen scene
     point is read as the top of a solid column (a height field, as the push screen reads
     the scene; :func:`preafford.sim.gripper.swept_columns`), so a finger under a seen
-    surface counts too. Measured on collected grasp trials (README, Inference)."""
+    surface counts too. Measured on collected grasp trials (README, Inference).
+
+    With ``object_floor_radius`` (m; needs ``is_object``) the seen object is read as
+    solid too (:func:`object_columns`), against the same sweep as its surface points: the
+    camera does not see the object's far faces, and a finger swept into one shoves a
+    light object out of the grasp."""
     pts = np.asarray(points, np.float64)
     e = np.asarray(euler, np.float64)
     k, m = e.shape[:2]
@@ -601,10 +644,17 @@ def grasp_hits(
     if is_object is not None and k:
         tops = pts[~np.asarray(is_object, bool)]
         tree = cKDTree(tops) if len(tops) else None
+    body = floors = None
+    if object_floor_radius is not None and is_object is not None and k:
+        body, floors = object_columns(pts[np.asarray(is_object, bool)], object_floor_radius)
     for j, i in enumerate(idx):
         near = pts[np.linalg.norm(pts - pts[i], axis=1) < GRASP_CHECK_RADIUS]
         origins = np.repeat(pts[i][None], m, axis=0)
         _clear_of(swept_hits, cfg.gripper, near, rot[j], origins, back, free[j])
+        if body is not None and free[j].any():
+            sel = np.linalg.norm(body - pts[i], axis=1) < GRASP_CHECK_RADIUS
+            cols, bottoms = body[sel], floors[sel]
+            _clear_of(swept_columns, cfg.gripper, cols, rot[j], origins, back, free[j], bottoms)
         if tree is not None and free[j].any():
             cols = tops[tree.query_ball_point(pts[i], GRASP_CHECK_RADIUS)]
             dived = origins + rot[j][:, :, 2] * dive  # the approach axis is z
@@ -620,6 +670,7 @@ def _clear_of(
     origins: np.ndarray,
     approach: float,
     free: np.ndarray,
+    floors: np.ndarray | None = None,
 ) -> None:
     """Clear ``free`` (m,) in place where ``swept`` (:func:`swept_hits` or
     :func:`swept_columns`) finds one of ``items`` in the way of the gripper approaching
@@ -628,7 +679,9 @@ def _clear_of(
     free meet the rest."""
     coarse = np.zeros(len(items), bool)
     coarse[::COARSE_STRIDE] = True
-    for part in (items[coarse], items[~coarse]):
+    for sel in (coarse, ~coarse):
+        part = items[sel]
         if not len(part) or not free.any():
             return
-        free[free] = swept(gripper, part, rotations[free], origins[free], approach) == 0
+        extra = {} if floors is None else {"floors": floors[sel]}
+        free[free] = swept(gripper, part, rotations[free], origins[free], approach, **extra) == 0
