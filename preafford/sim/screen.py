@@ -601,7 +601,8 @@ def object_columns(obj_points: np.ndarray, radius: float) -> tuple[np.ndarray, n
     # Each cell's highest point stands for it (the last of its cell in height order).
     flat = keys[:, 0] * shape[1] + keys[:, 1]
     order = np.lexsort((pts[:, 2], flat))
-    last = order[np.r_[flat[order][1:] != flat[order][:-1], True]]
+    cells = flat[order]
+    last = order[np.r_[cells[1:] != cells[:-1], True]]
     bottoms = floor[keys[last, 0], keys[last, 1]]
     # A shorter column is the seen surface itself, which the check already reads.
     tall = pts[last, 2] - bottoms > MIN_OBJECT_COLUMN
