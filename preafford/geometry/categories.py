@@ -56,6 +56,11 @@ block       no    0.045-0.10 x 0.03-0.07, 0.045-0.08 tall (cube, brick,         
                   cylinder/prism, triangular prism, arch, bridge, frustum)
 ==========  ====  ===========================================================  =======  =========
 
+The evaluated shapes (shape seed EVAL_SHAPE_OFFSET + k + 1000 x seed: 300 per category for
+k < 3 and seeds 0-99, measured 2026-12-25) stay within 0.02 kg of that column except the
+window (0.32-1.85 kg), the laptop (0.98-1.87), the bottle (0.07-0.46), the box (0.06-0.41)
+and the cup (0.05-0.28).
+
 Every generator varies proportions and features (key layouts, hinges, loops, brims, frames,
 muntins, handles, lids, bevels, camera bumps, ...) so seeds 0..9 give clearly different shapes,
 and keeps to at most 40 primitives so that physics and the union stay fast.
