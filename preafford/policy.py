@@ -147,6 +147,15 @@ class PolicyConfig:
     grasp_choice_candidates: int = 6
     #: The tilt (rad) of the grasp choice's robustness test.
     grasp_choice_tilt: float = 0.15
+    #: Score each grasp proposal as the grasp it executes (not in the paper): P2's raw 6-D
+    #: tensor projected onto the rotations (GraspSpace.project) before C2 scores it. P2
+    #: is trained through Gram-Schmidt and leaves its columns' lengths free (0.2-16 on the
+    #: shipped model) while C2 only saw unit ones, so unprojected C2 scores tensors unlike
+    #: any it learned. On 2,988 top proposals executed at the loop's final states the
+    #: projected score told the lifting ones with an AUC of 0.881 against 0.832, but the
+    #: shipped model's loop, tuned on the raw scores, gained nothing (README, Evaluation,
+    #: Measured and not adopted). False: the paper's (and the shipped) rule.
+    project_grasps: bool = False
     #: Pushes of the closed loop before the grasp is tried anyway (the paper sets no
     #: limit; 60 since the evening of 2026-12-25, chosen on three validation seeds with
     #: the shipped weights and screen, see the README's Evaluation; 40 that morning, 20
@@ -756,6 +765,8 @@ class PreAffordPolicy:
         self._seed(obs, salt + int(idx[0]))
         f, p = features[0, idx], enc.xyz[0, idx]
         props = module.propose(f, p, m, self._gen)
+        if self.config.project_grasps:
+            props = module.action_space.project(props)  # a no-op for pushes and pivots
         scores = module.critic(f, p, props).cpu().numpy()
         values = module.action_space.decode(props)
         if enc.turn:  # back from the network frame to the world

@@ -443,6 +443,35 @@ def test_push_proposals_are_clipped_into_the_collected_length_range():
     assert torch.equal(GRASP.clip(rot), rot)
 
 
+def test_a_projected_grasp_tensor_is_the_executed_rotation_s_own():
+    """A decoder output is any 6-D tensor (Gram-Schmidt reads a rotation into it);
+    GraspSpace.project gives that rotation's own tensor, the one C2 was trained on, so C2
+    of a projected proposal is C2 of the grasp executed: decoded to Euler angles and
+    encoded again. Unprojected, it is not."""
+    from preafford.learning.networks import GRASP, PUSH
+
+    raw = 4.0 * torch.randn(5, 6, generator=torch.Generator().manual_seed(1))
+    out = GRASP.project(raw)
+    a, b = out[:, :3], out[:, 3:]
+    assert torch.allclose(a.norm(dim=-1), torch.ones(5))
+    assert torch.allclose(b.norm(dim=-1), torch.ones(5))
+    assert (a * b).sum(-1).abs().max() < 1e-6
+    assert torch.allclose(GRASP.to_matrix(out), GRASP.to_matrix(raw), atol=1e-6)  # same grasp
+    assert torch.allclose(GRASP.project(out), out, atol=1e-6)
+    assert torch.equal(PUSH.project(raw[:, :2]), raw[:, :2])
+    torch.manual_seed(0)
+    module = Module(ModuleConfig(action="grasp", backbone=TINY)).eval()
+    last = [m for m in module.proposal_head.decoder.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(10.0)  # columns far from unit length, as a trained P2's are
+        fk, pk = torch.rand(4, 160), torch.rand(4, 3)
+        props = module.propose(fk, pk, 8, torch.Generator().manual_seed(2))
+        executed = module.critic(fk, pk, GRASP.encode(GRASP.decode(props)))
+        projected = module.critic(fk, pk, GRASP.project(props))
+        torch.testing.assert_close(projected, executed, atol=1e-5, rtol=0)
+        assert (module.critic(fk, pk, props) - executed).abs().max() > 1e-3
+
+
 def test_push_module_proposes_and_labels_only_pushes_inside_the_collected_range():
     """A decoder whose outputs leave the range (a final layer scaled up 100x) still gives
     proposals of collected length, and the affordance labels (A1's targets) score those

@@ -954,6 +954,27 @@ def test_scoring_given_grasps_reproduces_the_proposals_scores():
     assert (scores == 0).any()  # the collision check zeroes some, as for the proposals
 
 
+def test_projected_grasp_proposals_score_the_grasp_that_is_executed():
+    """The shipped P2's raw tensors are not rotations and C2 scores them unlike the grasps
+    executed; with PolicyConfig.project_grasps a proposal's score is its grasp's."""
+    from preafford.geometry import make_object, make_scene
+    from preafford.sim import place
+
+    base = PreAffordPolicy.load().with_config(collision_check=False)
+    scene, obj = make_scene("edge", 3), make_object("tablet", 3)
+    obs = base.observe(scene, obj, place(scene, obj, seed=3), seed=1)
+    idx = np.flatnonzero(obs.is_object)[::97][:8]
+    gap = {}
+    for on in (False, True):
+        policy = base.with_config(project_grasps=on)
+        props = policy.grasp_proposals_at(obs, idx)
+        euler = np.array([[g.euler] for g in props])
+        again = policy.score_grasps(obs, [g.point_index for g in props], euler)[:, 0]
+        gap[on] = float(np.abs(again - [g.score for g in props]).max())
+    assert gap[True] < 1e-4
+    assert gap[False] > 0.05
+
+
 def test_the_grasp_choice_prefers_a_score_that_survives_tilts(monkeypatch):
     from preafford.learning.networks import euler_to_matrix, rotation_angle
     from preafford.policy import ScoredGrasp

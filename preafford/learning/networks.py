@@ -185,6 +185,12 @@ class ActionSpace(ABC):
         collected in (a proposal decoded from the cVAE's tail can leave it)."""
         return net
 
+    def project(self, net: Tensor) -> Tensor:
+        """(..., dim) network tensors -> the network tensor of the action each decodes to
+        (``encode(decode(net))`` without the round trip; unchanged unless a space
+        overrides this)."""
+        return net
+
     def geometric_loss(self, pred: Tensor, target: Tensor) -> Tensor:
         """(..., dim), (..., dim) -> (...): min of :meth:`distance` over the targets
         equivalent to ``target`` (the grasp's half-turn symmetry)."""
@@ -240,6 +246,13 @@ class GraspSpace(ActionSpace):
     def to_matrix(self, net: Tensor) -> Tensor:
         """(..., 6) -> (..., 3, 3) rotation matrix (Gram-Schmidt)."""
         return rotation_6d_to_matrix(net)
+
+    def project(self, net: Tensor) -> Tensor:
+        """Onto the rotations: the 6-D tensor (two unit, orthogonal columns) of the rotation
+        Gram-Schmidt reads in ``net``. The cVAE's decoder is trained through Gram-Schmidt,
+        so the length and skew of its two columns are free (the shipped model's proposals:
+        column lengths 0.2-16), while C2 was trained on encoded rotations only."""
+        return matrix_to_rotation_6d(self.to_matrix(net))
 
     def symmetric_targets(self, target: Tensor) -> Tensor:
         """The target and its half turn about the approach axis z: R Rz(pi) = (-x, -y, z)."""
