@@ -765,8 +765,8 @@ class PreAffordPolicy:
         self._seed(obs, salt + int(idx[0]))
         f, p = features[0, idx], enc.xyz[0, idx]
         props = module.propose(f, p, m, self._gen)
-        if self.config.project_grasps:
-            props = module.action_space.project(props)  # a no-op for pushes and pivots
+        if self.config.project_grasps and module.action_space.name == "grasp":
+            props = module.action_space.project(props)
         scores = module.critic(f, p, props).cpu().numpy()
         values = module.action_space.decode(props)
         if enc.turn:  # back from the network frame to the world

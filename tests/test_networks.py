@@ -448,7 +448,7 @@ def test_a_projected_grasp_tensor_is_the_executed_rotation_s_own():
     GraspSpace.project gives that rotation's own tensor, the one C2 was trained on, so C2
     of a projected proposal is C2 of the grasp executed: decoded to Euler angles and
     encoded again. Unprojected, it is not."""
-    from preafford.learning.networks import GRASP, PUSH
+    from preafford.learning.networks import GRASP, PIVOT, PUSH
 
     raw = 4.0 * torch.randn(5, 6, generator=torch.Generator().manual_seed(1))
     out = GRASP.project(raw)
@@ -458,7 +458,8 @@ def test_a_projected_grasp_tensor_is_the_executed_rotation_s_own():
     assert (a * b).sum(-1).abs().max() < 1e-6
     assert torch.allclose(GRASP.to_matrix(out), GRASP.to_matrix(raw), atol=1e-6)  # same grasp
     assert torch.allclose(GRASP.project(out), out, atol=1e-6)
-    assert torch.equal(PUSH.project(raw[:, :2]), raw[:, :2])
+    assert torch.allclose(PUSH.project(raw[:, :2]), raw[:, :2])
+    assert torch.allclose(PIVOT.project(raw[:, :2]).norm(dim=-1), torch.ones(5))
     torch.manual_seed(0)
     module = Module(ModuleConfig(action="grasp", backbone=TINY)).eval()
     last = [m for m in module.proposal_head.decoder.modules() if isinstance(m, torch.nn.Linear)][-1]

@@ -186,10 +186,9 @@ class ActionSpace(ABC):
         return net
 
     def project(self, net: Tensor) -> Tensor:
-        """(..., dim) network tensors -> the network tensor of the action each decodes to
-        (``encode(decode(net))`` without the round trip; unchanged unless a space
-        overrides this)."""
-        return net
+        """(..., dim) network tensors -> the network tensor of the action each decodes to:
+        what the critic scores when it scores the executed action."""
+        return self.encode(self.decode(net))
 
     def geometric_loss(self, pred: Tensor, target: Tensor) -> Tensor:
         """(..., dim), (..., dim) -> (...): min of :meth:`distance` over the targets
@@ -251,7 +250,8 @@ class GraspSpace(ActionSpace):
         """Onto the rotations: the 6-D tensor (two unit, orthogonal columns) of the rotation
         Gram-Schmidt reads in ``net``. The cVAE's decoder is trained through Gram-Schmidt,
         so the length and skew of its two columns are free (the shipped model's proposals:
-        column lengths 0.2-16), while C2 was trained on encoded rotations only."""
+        column lengths 0.2-16), while C2 was trained on encoded rotations only. Direct,
+        not through Euler angles, which lose precision near gimbal lock."""
         return matrix_to_rotation_6d(self.to_matrix(net))
 
     def symmetric_targets(self, target: Tensor) -> Tensor:
